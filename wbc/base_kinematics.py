@@ -1,0 +1,36 @@
+"""Differential-drive kinematics of the wheeled base (two driven wheels, two passive casters).
+
+The base frame has x forward and the wheels on its y axis. A planar base velocity in world axes
+(ẋ, ẏ, ψ̇) is admissible only if its lateral component in the base frame is zero:
+``-sin(ψ)·ẋ + cos(ψ)·ẏ = 0`` (the non-holonomic constraint).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbc.robot import BaseGeometry
+
+
+def base_twist_from_world(yaw: float, dxy_yaw: np.ndarray) -> np.ndarray:
+    """Base-frame [forward, lateral, yaw rate] from world-frame [ẋ, ẏ, ψ̇], shape (3,) -> (3,)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy, dyaw = dxy_yaw
+    return np.array([c * dx + s * dy, -s * dx + c * dy, dyaw])
+
+
+def lateral_row(yaw: float) -> np.ndarray:
+    """Row a (3,) with a·[ẋ, ẏ, ψ̇] = lateral velocity of the base in its own frame (must be 0)."""
+    return np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+
+
+def wheel_speeds(forward: float, yaw_rate: float, base: BaseGeometry) -> np.ndarray:
+    """[left, right] wheel angular speeds (rad/s) for a forward speed (m/s) and a yaw rate (rad/s)."""
+    half = 0.5 * base.track_width
+    return np.array([forward - half * yaw_rate, forward + half * yaw_rate]) / base.wheel_radius
+
+
+def twist_from_wheel_speeds(wheels: np.ndarray, base: BaseGeometry) -> np.ndarray:
+    """[forward speed (m/s), yaw rate (rad/s)] from [left, right] wheel speeds (rad/s)."""
+    left, right = np.asarray(wheels, dtype=float) * base.wheel_radius
+    return np.array([0.5 * (left + right), (right - left) / base.track_width])

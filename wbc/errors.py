@@ -1,0 +1,13 @@
+"""Typed errors. Every message names the offending field and value."""
+
+
+class WbcError(Exception):
+    """Base class of every error raised by wbc."""
+
+
+class ConfigError(WbcError, ValueError):
+    """A robot, obstacle, hardware or scenario file is malformed (names the file, entry and field)."""
+
+
+class InputError(WbcError, ValueError):
+    """A run-time input (configuration, target, command) is invalid (names the field and the value)."""

@@ -1,0 +1,319 @@
+"""The robot model: one Pinocchio model loaded from the robot's MJCF, plus the data the controller needs.
+
+``RobotDescription`` is the robot folder as data (``robots/<name>/robot.toml`` next to the MJCF).
+``RobotModel`` owns the Pinocchio model and data: ``update(q)`` runs one kinematics pass, after which
+placements and Jacobians of any frame are read from a per-configuration cache.
+
+Joint order is Pinocchio's (depth-first over the MJCF tree), identical to MuJoCo's ``qpos`` order; for
+humanoid15: ``q = [base_x, base_y, base_yaw, hip(3), neck(2), right_arm(5), left_arm(5)]`` (nq = nv = 18).
+Units: metres and radians. Twists are ordered linear first, ``[v; ω]`` (method.md 0).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from wbc.errors import ConfigError, InputError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+_REFERENCES = {
+    "world": pin.ReferenceFrame.WORLD,
+    "local_world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
+    "local": pin.ReferenceFrame.LOCAL,
+}
+
+
+class Chain(str, Enum):
+    """Which joints form a hand's Jacobian columns (method.md 11.1; default ``HIP_ARM``, 8 columns)."""
+
+    ARM = "arm"
+    HIP_ARM = "hip_arm"
+    BASE_HIP_ARM = "base_hip_arm"
+
+    def groups(self, side: str) -> tuple[str, ...]:
+        arm = f"{side}_arm"
+        return {Chain.ARM: (arm,), Chain.HIP_ARM: ("hip", arm), Chain.BASE_HIP_ARM: ("base", "hip", arm)}[self]
+
+
+def robots_directory() -> Path:
+    """The folder holding the robot descriptions: a wheel's bundled copy, else the source tree's ``robots/``."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "_robots", here.parent / "robots"):
+        if candidate.is_dir():
+            return candidate
+    raise ConfigError(f"no robots folder found next to {here}")
+
+
+@dataclass(frozen=True)
+class KinematicLimits:
+    """Per-joint limits over the velocity vector, shapes (nv,). Position limits are ±inf where unbounded."""
+
+    q_min: np.ndarray
+    q_max: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass(frozen=True)
+class BaseGeometry:
+    """Differential-drive base: two driven wheels a ``track_width`` apart, ``wheel_radius`` in metres."""
+
+    wheel_radius: float
+    track_width: float
+    max_wheel_speed: float
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    """A robot folder as data: its MJCF path, frames, joint groups, kinematic limits and base geometry."""
+
+    name: str
+    directory: Path
+    mjcf_path: Path
+    home_keyframe: str
+    frames: Mapping[str, str]
+    groups: Mapping[str, tuple[str, ...]]
+    base: BaseGeometry
+    raw_limits: Mapping[str, object] = field(repr=False)
+
+    @classmethod
+    def load(cls, robot: str | Path = "humanoid15") -> RobotDescription:
+        """Load ``robot.toml`` from a robot folder, given a robot name (``robots/<name>``) or a folder path."""
+        path = Path(robot)
+        directory = path if path.is_dir() else robots_directory() / str(robot)
+        toml_path = directory / "robot.toml"
+        if not toml_path.is_file():
+            known = sorted(p.name for p in robots_directory().iterdir() if (p / "robot.toml").is_file())
+            raise ConfigError(f"robot {str(robot)!r}: no robot.toml in {directory} (known robots: {known})")
+        try:
+            data = tomllib.loads(toml_path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{toml_path}: invalid TOML: {exc}") from exc
+
+        def need(table: Mapping, key: str, where: str):
+            if key not in table:
+                raise ConfigError(f"{toml_path}: missing field {where}{key}")
+            return table[key]
+
+        mjcf_path = directory / str(need(data, "mjcf", ""))
+        if not mjcf_path.is_file():
+            raise ConfigError(f"{toml_path}: field mjcf = {data['mjcf']!r} names no file")
+        base = need(data, "base", "")
+        try:
+            geometry = BaseGeometry(
+                wheel_radius=float(need(base, "wheel_radius", "base.")),
+                track_width=float(need(base, "track_width", "base.")),
+                max_wheel_speed=float(need(base, "max_wheel_speed", "base.")),
+            )
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{toml_path}: [base] values must be numbers: {exc}") from exc
+        for key in ("wheel_radius", "track_width", "max_wheel_speed"):
+            value = getattr(geometry, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{toml_path}: base.{key} = {value!r} must be a positive number")
+        groups = {k: tuple(v) for k, v in need(data, "chains", "").items()}
+        return cls(
+            name=str(data.get("name", directory.name)),
+            directory=directory,
+            mjcf_path=mjcf_path,
+            home_keyframe=str(data.get("home_keyframe", "home")),
+            frames=dict(need(data, "frames", "")),
+            groups=groups,
+            base=geometry,
+            raw_limits=dict(need(data, "limits", "")),
+        )
+
+
+class RobotModel:
+    """The Pinocchio model of a robot and a kinematics cache for one configuration.
+
+    Call ``update(q)`` once per configuration; ``placement`` and ``jacobian`` then read from a cache, so
+    every task and constraint of a tick shares one kinematics pass.
+
+    Attributes:
+        model, data: Pinocchio ``Model`` and ``Data``.
+        joint_names: names in q order, length nq (= nv: every joint is a 1-DoF slide or hinge).
+        limits: ``KinematicLimits`` (position limits from the MJCF, the rest from robot.toml).
+        q_home: the home keyframe, shape (nq,).
+    """
+
+    def __init__(self, description: RobotDescription | str | Path = "humanoid15") -> None:
+        if not isinstance(description, RobotDescription):
+            description = RobotDescription.load(description)
+        self.description = description
+        self.model: pin.Model = pin.buildModelFromMJCF(str(description.mjcf_path))
+        self.data: pin.Data = self.model.createData()
+        if self.model.nq != self.model.nv:
+            raise ConfigError(f"{description.mjcf_path}: only 1-DoF slide/hinge joints are supported "
+                              f"(nq={self.model.nq}, nv={self.model.nv})")
+        self.nq: int = self.model.nq
+        self.nv: int = self.model.nv
+        self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
+        self._joint_index = {name: i for i, name in enumerate(self.joint_names)}
+        self.group_indices: dict[str, np.ndarray] = {
+            group: self.indices(joints, field=f"chains.{group}") for group, joints in description.groups.items()
+        }
+        self.limits = self._load_limits()
+        self.q_home = self._home()
+        self._frame_ids: dict[str, int] = {}
+        self.q = np.full(self.nq, np.nan)
+        self._jacobians: dict[tuple[int, str], np.ndarray] = {}
+        self.update(self.q_home)
+
+    # -- configuration -------------------------------------------------------------------------------
+
+    def indices(self, joints: Sequence[str], field: str = "joints") -> np.ndarray:
+        """Velocity indices of the named joints, shape (len(joints),)."""
+        out = []
+        for name in joints:
+            if name not in self._joint_index:
+                raise ConfigError(f"{field}: unknown joint {name!r} (joints: {list(self.joint_names)})")
+            out.append(self._joint_index[name])
+        return np.asarray(out, dtype=int)
+
+    def chain_indices(self, side: str, chain: Chain | str = Chain.HIP_ARM) -> np.ndarray:
+        """Columns of the hand Jacobian for ``side`` ('left' or 'right') over ``chain``, ascending."""
+        if side not in ("left", "right"):
+            raise InputError(f"side = {side!r}: expected 'left' or 'right'")
+        chain = Chain(chain)
+        missing = [g for g in chain.groups(side) if g not in self.group_indices]
+        if missing:
+            raise ConfigError(f"{self.description.name}: robot.toml [chains] lacks group(s) {missing}")
+        return np.concatenate([self.group_indices[g] for g in chain.groups(side)])
+
+    def q_from_dict(self, values: Mapping[str, float], base: np.ndarray | None = None) -> np.ndarray:
+        """A configuration from ``{joint name: radians or metres}``; unnamed joints keep ``base`` (default 0)."""
+        q = np.zeros(self.nq) if base is None else np.array(base, dtype=float)
+        for name, value in values.items():
+            if name not in self._joint_index:
+                raise InputError(f"q: unknown joint {name!r} (joints: {list(self.joint_names)})")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"q[{name!r}] = {value!r}: expected a finite number")
+            q[self._joint_index[name]] = float(value)
+        return q
+
+    def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """``q`` as a float array of shape (nq,), or an ``InputError`` naming the bad entry."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.nq,):
+            raise InputError(f"{name}: shape {q.shape}, expected ({self.nq},)")
+        bad = np.flatnonzero(~np.isfinite(q))
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(f"{name}[{self.joint_names[i]!r}] = {q[i]}: not finite")
+        return q
+
+    # -- kinematics ----------------------------------------------------------------------------------
+
+    def update(self, q: np.ndarray) -> None:
+        """One kinematics pass at ``q`` (nq,): joint placements, frame placements and joint Jacobians."""
+        q = self.check_q(q)
+        if np.array_equal(q, self.q):
+            return
+        self.q = q.copy()
+        pin.computeJointJacobians(self.model, self.data, self.q)  # also runs forward kinematics
+        pin.updateFramePlacements(self.model, self.data)
+        self._jacobians.clear()
+
+    def frame_id(self, frame: str) -> int:
+        """Pinocchio frame index of a frame name, or of a role in robot.toml [frames] ('left_hand')."""
+        if frame not in self._frame_ids:
+            name = self.description.frames.get(frame, frame)
+            if not self.model.existFrame(name):
+                raise InputError(f"frame {frame!r}: not a frame of {self.description.name} "
+                                 f"(roles: {sorted(self.description.frames)})")
+            self._frame_ids[frame] = self.model.getFrameId(name)
+        return self._frame_ids[frame]
+
+    def placement(self, frame: str) -> pin.SE3:
+        """World placement T_world_frame of a frame at the last ``update``."""
+        return self.data.oMf[self.frame_id(frame)]
+
+    def position(self, frame: str) -> np.ndarray:
+        """World position p_world_frame, shape (3,), metres."""
+        return self.placement(frame).translation.copy()
+
+    def jacobian(self, frame: str, reference: str = "local_world_aligned") -> np.ndarray:
+        """Frame Jacobian over all joints, shape (6, nv), rows [v; ω].
+
+        ``reference``: 'local_world_aligned' (the working Jacobian: velocity of the frame origin in world
+        axes, method.md 0), 'world' (the paper's space Jacobian, velocity of the point at the world origin)
+        or 'local' (body Jacobian). The returned array is cached: copy it before writing into it.
+        """
+        if reference not in _REFERENCES:
+            raise InputError(f"reference = {reference!r}: expected one of {list(_REFERENCES)}")
+        key = (self.frame_id(frame), reference)
+        J = self._jacobians.get(key)
+        if J is None:
+            J = pin.getFrameJacobian(self.model, self.data, key[0], _REFERENCES[reference])
+            J.setflags(write=False)
+            self._jacobians[key] = J
+        return J
+
+    def hand_jacobian(
+        self, side: str, chain: Chain | str = Chain.HIP_ARM, reference: str = "local_world_aligned"
+    ) -> np.ndarray:
+        """Hand-tip Jacobian over ``chain`` columns, shape (6, k) with k = 5, 8 or 11 for humanoid15."""
+        return self.jacobian(f"{side}_hand", reference)[:, self.chain_indices(side, chain)]
+
+    # -- construction helpers ------------------------------------------------------------------------
+
+    def _load_limits(self) -> KinematicLimits:
+        raw = self.description.raw_limits
+        where = f"{self.description.directory / 'robot.toml'}: limits"
+        arrays = {key: np.full(self.nv, np.nan) for key in ("velocity", "acceleration", "jerk")}
+        for group, spec in dict(raw.get("group", {})).items():
+            if group not in self.group_indices:
+                raise ConfigError(f"{where}.group.{group}: no such group in [chains]")
+            idx = self.group_indices[group]
+            for key, arr in arrays.items():
+                if key not in spec:
+                    raise ConfigError(f"{where}.group.{group}: missing field {key}")
+                try:
+                    value = np.asarray(spec[key], dtype=float)
+                except (TypeError, ValueError):
+                    value = np.empty(0)
+                if value.ndim == 0:
+                    value = np.full(idx.size, value)
+                if value.shape != idx.shape:
+                    raise ConfigError(f"{where}.group.{group}.{key} = {spec[key]!r}: expected a number or "
+                                      f"{idx.size} numbers")
+                arr[idx] = value
+        for joint, spec in dict(raw.get("joint", {})).items():
+            i = self.indices([joint], field=f"{where}.joint")[0]
+            for key, value in dict(spec).items():
+                if key not in arrays:
+                    raise ConfigError(f"{where}.joint.{joint}: unknown field {key!r}")
+                arrays[key][i] = float(value)
+        for key, arr in arrays.items():
+            bad = np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))
+            if bad.size:
+                raise ConfigError(f"{where}: {key} of joint {self.joint_names[bad[0]]!r} = {arr[bad[0]]} "
+                                  f"(every joint needs a positive finite {key})")
+        q_min = self.model.lowerPositionLimit.copy()
+        q_max = self.model.upperPositionLimit.copy()
+        bad = np.flatnonzero(q_min >= q_max)
+        if bad.size:
+            raise ConfigError(f"{self.description.mjcf_path}: joint {self.joint_names[bad[0]]!r} has range "
+                              f"[{q_min[bad[0]]}, {q_max[bad[0]]}]")
+        return KinematicLimits(q_min, q_max, arrays["velocity"], arrays["acceleration"], arrays["jerk"])
+
+    def _home(self) -> np.ndarray:
+        key = self.description.home_keyframe
+        refs = self.model.referenceConfigurations
+        if key not in refs:
+            raise ConfigError(f"{self.description.mjcf_path}: no keyframe {key!r} (home_keyframe)")
+        return np.array(refs[key], dtype=float)
