@@ -1,0 +1,1 @@
+"""The paper's maths on Jacobians: manipulability, relative Jacobian, Hessian, similarity, penalties."""
