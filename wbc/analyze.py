@@ -32,15 +32,15 @@ def chain_jacobian(robot: RobotModel, chain: str, span: Chain | str = Chain.HIP_
     """
     if chain == "relative":
         J = relative_jacobian(
-            robot.placement("left_hand"), robot.placement("right_hand"),
-            robot.jacobian("left_hand", "local"), robot.jacobian("right_hand", "local"),
+            robot.placement(robot.hand_frame("left")), robot.placement(robot.hand_frame("right")),
+            robot.jacobian(robot.hand_frame("left"), "local"), robot.jacobian(robot.hand_frame("right"), "local"),
         )
         cols = np.concatenate([robot.group_indices["left_arm"], robot.group_indices["right_arm"]])
         return J[:, cols], cols
     if chain not in CHAINS:
         raise InputError(f"chain = {chain!r}: expected one of {list(CHAINS)}")
     cols = robot.chain_indices(chain, span)
-    return robot.jacobian(f"{chain}_hand")[:, cols], cols
+    return robot.jacobian(robot.hand_frame(chain))[:, cols], cols
 
 
 def _finite_or_none(values: np.ndarray) -> list[float | None]:
@@ -61,10 +61,10 @@ def analyze_configuration(robot: RobotModel, q: np.ndarray, chain: str = "left",
     vel = velocity_ellipsoid(J_v)
     force = force_ellipsoid(J_v)
     if chain == "relative":
-        T = robot.placement("left_hand").actInv(robot.placement("right_hand"))
+        T = robot.placement(robot.hand_frame("left")).actInv(robot.placement(robot.hand_frame("right")))
         position, rotation, frame = T.translation, T.rotation, "left_hand"
     else:
-        T = robot.placement(f"{chain}_hand")
+        T = robot.placement(robot.hand_frame(chain))
         position, rotation, frame = T.translation, T.rotation, "world"
     outside = [name for name, qi, lo, hi in zip(robot.joint_names, robot.q, robot.limits.q_min,
                                                  robot.limits.q_max, strict=True) if not lo <= qi <= hi]

@@ -229,14 +229,18 @@ class RobotModel:
         self._jacobians.clear()
 
     def frame_id(self, frame: str) -> int:
-        """Pinocchio frame index of a frame name, or of a role in robot.toml [frames] ('left_hand')."""
+        """Pinocchio frame index of a frame name (an MJCF body, site or joint name)."""
         if frame not in self._frame_ids:
-            name = self.description.frames.get(frame, frame)
-            if not self.model.existFrame(name):
-                raise InputError(f"frame {frame!r}: not a frame of {self.description.name} "
-                                 f"(roles: {sorted(self.description.frames)})")
-            self._frame_ids[frame] = self.model.getFrameId(name)
+            if not self.model.existFrame(frame):
+                raise InputError(f"frame {frame!r}: not a frame of {self.description.name}")
+            self._frame_ids[frame] = self.model.getFrameId(frame)
         return self._frame_ids[frame]
+
+    def hand_frame(self, side: str) -> str:
+        """Name of the hand-tip frame of ``side`` ('left' or 'right'), from robot.toml [frames]."""
+        if side not in ("left", "right"):
+            raise InputError(f"side = {side!r}: expected 'left' or 'right'")
+        return self.description.frames[f"{side}_hand"]
 
     def placement(self, frame: str) -> pin.SE3:
         """World placement T_world_frame of a frame at the last ``update``."""
@@ -267,7 +271,7 @@ class RobotModel:
         self, side: str, chain: Chain | str = Chain.HIP_ARM, reference: str = "local_world_aligned"
     ) -> np.ndarray:
         """Hand-tip Jacobian over ``chain`` columns, shape (6, k) with k = 5, 8 or 11 for humanoid15."""
-        return self.jacobian(f"{side}_hand", reference)[:, self.chain_indices(side, chain)]
+        return self.jacobian(self.hand_frame(side), reference)[:, self.chain_indices(side, chain)]
 
     # -- construction helpers ------------------------------------------------------------------------
 

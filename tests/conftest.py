@@ -1,0 +1,34 @@
+"""Shared fixtures: the robot model, random configurations within limits, central finite differences."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from wbc.robot import RobotModel
+
+
+@pytest.fixture(scope="session")
+def robot() -> RobotModel:
+    return RobotModel("humanoid15")
+
+
+def random_q(robot: RobotModel, rng: np.random.Generator, margin: float = 0.05) -> np.ndarray:
+    """A configuration strictly inside the joint limits (base pose within ±2 m and ±π)."""
+    lo = np.where(np.isfinite(robot.limits.q_min), robot.limits.q_min + margin, -2.0)
+    hi = np.where(np.isfinite(robot.limits.q_max), robot.limits.q_max - margin, 2.0)
+    lo[2], hi[2] = -np.pi, np.pi
+    return rng.uniform(lo, hi)
+
+
+def central_difference(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """∂f/∂x by central differences; output shape f(x).shape + (len(x),)."""
+    x = np.asarray(x, dtype=float)
+    columns = []
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = h
+        columns.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h))
+    return np.stack(columns, axis=-1)
