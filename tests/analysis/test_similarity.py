@@ -1,0 +1,128 @@
+"""Similarity index, major axis and its derivative, alignment error and elongation share (method.md 7-8)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import central_difference, random_q
+from wbc.analysis.hessian import kinematic_hessian
+from wbc.analysis.similarity import (
+    alignment_error,
+    elongation_share,
+    major_axis,
+    major_axis_derivative,
+    similarity_index,
+)
+
+vectors = st.lists(st.floats(-10, 10), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 1e-3)
+
+
+@given(vectors, vectors)
+@settings(max_examples=200, deadline=None)
+def test_similarity_is_a_sign_invariant_cosine(a, b):
+    a, b = np.array(a), np.array(b)
+    s = similarity_index(a, b)
+    assert 0.0 <= s <= 1.0
+    assert s == pytest.approx(similarity_index(-a, b)) == pytest.approx(similarity_index(a, -b))
+    assert s == pytest.approx(abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b), abs=1e-12)
+
+
+def test_similarity_extremes_and_bad_input():
+    assert similarity_index([1, 0, 0], [2, 0, 0]) == 1.0
+    assert similarity_index([1, 0, 0], [0, 3, 0]) == 0.0
+    with pytest.raises(ValueError, match="theta_desired"):
+        similarity_index([0, 0, 0], [1, 0, 0])
+    with pytest.raises(ValueError, match="theta_obtained"):
+        similarity_index([1, 0, 0], [np.nan, 0, 0])
+
+
+def _jv_and_hessian(robot, q):
+    robot.update(q)
+    J = robot.hand_jacobian("left")
+    return J[:3].copy(), kinematic_hessian(J)[:, :3, :]
+
+
+def test_major_axis_derivative_matches_finite_differences(robot):
+    rng = np.random.default_rng(40)
+    cols = robot.chain_indices("left")
+    for _ in range(10):
+        q0 = random_q(robot, rng)
+        J_v, H_v = _jv_and_hessian(robot, q0)
+        theta = rng.normal(size=3)
+        axis = major_axis(J_v, theta)
+        if axis.eigenvalues[0] - axis.eigenvalues[1] < 0.05 * axis.eigenvalues[0]:
+            continue  # FD of an eigenvector is ill-conditioned near a tie
+
+        def v1(x, q0=q0, theta=theta):
+            q = q0.copy()
+            q[cols] = x
+            return major_axis(_jv_and_hessian(robot, q)[0], theta).direction
+
+        v, dv = major_axis_derivative(J_v, H_v, theta)
+        np.testing.assert_allclose(v, axis.direction)
+        assert v @ theta >= 0
+        np.testing.assert_allclose(dv, central_difference(v1, q0[cols]), atol=1e-6)
+
+
+def test_alignment_error_and_elongation_gradients(robot):
+    rng = np.random.default_rng(41)
+    cols = robot.chain_indices("left")
+    checked = 0
+    for _ in range(10):
+        q0 = random_q(robot, rng)
+        theta = rng.normal(size=3)
+        J_v, H_v = _jv_and_hessian(robot, q0)
+        lam = major_axis(J_v).eigenvalues
+
+        def at(x, q0=q0):
+            q = q0.copy()
+            q[cols] = x
+            return _jv_and_hessian(robot, q)
+
+        rho, d_rho = elongation_share(J_v, H_v, theta)
+        assert 0.0 <= rho <= 1.0
+        np.testing.assert_allclose(d_rho, central_difference(lambda x, theta=theta: elongation_share(*at(x), theta)[0],
+                                                             q0[cols]), atol=1e-7)
+        if lam[0] - lam[1] > 0.05 * lam[0]:  # away from the floored gap the gradient is exact
+            e, d_e = alignment_error(J_v, H_v, theta)
+            assert 0.0 <= e <= 1.0
+            np.testing.assert_allclose(d_e, central_difference(lambda x, theta=theta: alignment_error(*at(x), theta)[0],
+                                                               q0[cols]), atol=1e-6)
+            checked += 1
+    assert checked >= 5
+
+
+def test_repeated_eigenvalues_give_finite_bounded_derivative():
+    """A round ellipsoid (λ₁ = λ₂ = λ₃): v₁ is arbitrary, the tie is flagged, and the floored-gap derivative
+    is finite with the documented bound ‖∂A‖/(gap_floor·λ₁)."""
+    rng = np.random.default_rng(42)
+    J_v = np.hstack([np.eye(3), np.zeros((3, 2))])
+    H_v = rng.normal(size=(5, 3, 5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        axis = major_axis(J_v, [0.0, 0.0, 1.0])
+        v1, dv1 = major_axis_derivative(J_v, H_v, [0.0, 0.0, 1.0], gap_floor=1e-3)
+        assert v1 @ [0.0, 0.0, 1.0] >= 0
+        _, d_e = alignment_error(J_v, H_v, [1.0, 0.0, 0.0])
+        rho, _ = elongation_share(J_v, H_v, [1.0, 0.0, 0.0])
+    assert axis.tie and axis.anisotropy == pytest.approx(1.0)
+    assert np.all(np.isfinite(dv1)) and np.all(np.isfinite(d_e))
+    dA = np.einsum("kin,jn->kij", H_v, J_v)
+    bound = np.linalg.norm(dA + dA.transpose(0, 2, 1), axis=(1, 2)).max() / 1e-3
+    assert np.abs(dv1).max() <= bound
+    assert rho == pytest.approx(1 / 3)
+    # a zero Jacobian: everything defined and zero
+    _, dv1 = major_axis_derivative(np.zeros((3, 5)), H_v)
+    assert np.all(dv1 == 0.0) and elongation_share(np.zeros((3, 5)), H_v, [1, 0, 0]) == (0.0, pytest.approx(0.0))
+
+
+def test_anisotropy_and_sign_convention():
+    J_v = np.diag([3.0, 1.0, 0.5])
+    axis = major_axis(J_v, [-1.0, 0.1, 0.0])
+    np.testing.assert_allclose(axis.direction, [-1.0, 0.0, 0.0], atol=1e-12)
+    assert axis.anisotropy == pytest.approx(1 / 9) and not axis.tie
