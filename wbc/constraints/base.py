@@ -1,0 +1,57 @@
+"""The constraint interface: one class per constraint, returning bounds, rows or a metric on Δq.
+
+The QP variable is the joint displacement Δq (nv,) over one control period ``dt`` (s). A constraint may
+contribute any of:
+- ``compute_bounds``: simple bounds lb ≤ Δq ≤ ub (nv,), passed to the solver as box constraints (they halve
+  daqp's time compared with rows, pitfalls.md); -inf/inf where unbounded;
+- ``compute_qp_inequalities``: rows G Δq ≤ h, G (m, nv), h (m,);
+- ``compute_qp_equalities``: rows A Δq = b, A (p, nv), b (p,);
+- ``compute_metric``: per-joint weights w (nv,) ≥ 1 of the regulariser ‖Δq‖²_W (the weighted least-norm
+  metric of method.md 3 and 5: motion toward a limit or an obstacle costs more before any bound binds).
+Each returns None when it has nothing to add this tick.
+"""
+
+from __future__ import annotations
+
+from abc import ABC
+from dataclasses import dataclass
+
+import numpy as np
+
+from wbc.robot import RobotModel
+
+
+@dataclass
+class Bounds:
+    """lb ≤ Δq ≤ ub, both (nv,)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+@dataclass
+class Rows:
+    """Linear rows M Δq (≤ or =) v, with M (m, nv) and v (m,); ``labels`` (m,) name each row for diagnostics."""
+
+    matrix: np.ndarray
+    vector: np.ndarray
+    labels: tuple[str, ...] = ()
+
+
+class Constraint(ABC):  # noqa: B024 - every hook is optional; a constraint overrides the ones it needs
+    """Base class of every constraint; override the hooks the constraint needs."""
+
+    def __init__(self, name: str | None = None) -> None:
+        self.name = name or type(self).__name__
+
+    def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds | None:
+        return None
+
+    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
+        return None
+
+    def compute_qp_equalities(self, robot: RobotModel, dt: float) -> Rows | None:
+        return None
+
+    def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
+        return None

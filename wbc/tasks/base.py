@@ -1,0 +1,92 @@
+"""The task interface: one class per task, each a least-squares term of the differential-IK QP.
+
+The QP variable is the joint displacement Δq (nv,) over one control period (method.md 10: displacement
+form, consistent units). A task with error e(q) (k,) and Jacobian J = ∂e/∂q (k, nv) asks for
+e(q + Δq) ≈ (1 − gain)·e(q), i.e. it contributes
+
+    ‖√W (J Δq + gain·e)‖² + μ ‖Δq‖²,   μ = lm_damping · ‖√W e‖²   (Levenberg–Marquardt damping)
+
+to the objective, so H += JᵀWJ + μI and c += gain·JᵀW e. ``weight`` W is a scalar or a (k,) vector of
+per-row weights (cost units: 1/(error unit)²).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from wbc.errors import InputError
+from wbc.robot import RobotModel
+
+
+@dataclass
+class Objective:
+    """A quadratic term ½ Δqᵀ H Δq + cᵀ Δq with H (nv, nv) symmetric PSD and c (nv,)."""
+
+    H: np.ndarray
+    c: np.ndarray
+
+
+class Task(ABC):
+    """Base class of every task. Subclasses implement ``compute_error`` and ``compute_jacobian``."""
+
+    def __init__(self, weight: float | np.ndarray = 1.0, gain: float = 1.0, lm_damping: float = 0.0,
+                 name: str | None = None) -> None:
+        self.name = name or type(self).__name__
+        self.weight = weight
+        self.gain = gain
+        self.lm_damping = lm_damping
+
+    # Validated so a scenario or tuning file with a bad value fails at construction, naming the field.
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        if not (np.isfinite(value) and 0.0 <= value <= 1.0):
+            raise InputError(f"{self.name}.gain = {value!r}: expected a number in [0, 1]")
+        self._gain = float(value)
+
+    @property
+    def weight(self) -> float | np.ndarray:
+        return self._weight
+
+    @weight.setter
+    def weight(self, value: float | np.ndarray) -> None:
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim > 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise InputError(f"{self.name}.weight = {value!r}: expected a non-negative number or vector")
+        self._weight = float(arr) if arr.ndim == 0 else arr
+
+    @property
+    def lm_damping(self) -> float:
+        return self._lm_damping
+
+    @lm_damping.setter
+    def lm_damping(self, value: float) -> None:
+        if not (np.isfinite(value) and value >= 0.0):
+            raise InputError(f"{self.name}.lm_damping = {value!r}: expected a non-negative number")
+        self._lm_damping = float(value)
+
+    @abstractmethod
+    def compute_error(self, robot: RobotModel) -> np.ndarray:
+        """Task error e (k,) at the robot's current configuration (after ``robot.update``)."""
+
+    @abstractmethod
+    def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
+        """∂e/∂q (k, nv), so that e(q + Δq) ≈ e(q) + J Δq."""
+
+    def compute_qp_objective(self, robot: RobotModel) -> Objective:
+        """The task's term of the QP objective (see the module docstring)."""
+        e = self.compute_error(robot)
+        J = self.compute_jacobian(robot)
+        w = np.broadcast_to(self.weight, e.shape)
+        WJ = J * w[:, None]
+        H = J.T @ WJ
+        c = self.gain * (WJ.T @ e)
+        if self.lm_damping > 0.0:
+            H[np.diag_indices_from(H)] += self.lm_damping * float(e @ (w * e))
+        return Objective(H, c)
