@@ -13,7 +13,6 @@ Each returns None when it has nothing to add this tick.
 
 from __future__ import annotations
 
-from abc import ABC
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,8 +37,8 @@ class Rows:
     labels: tuple[str, ...] = ()
 
 
-class Constraint(ABC):  # noqa: B024 - every hook is optional; a constraint overrides the ones it needs
-    """Base class of every constraint; override the hooks the constraint needs."""
+class Constraint:
+    """Base class of every constraint; every hook is optional, so override only the ones needed."""
 
     def __init__(self, name: str | None = None) -> None:
         self.name = name or type(self).__name__
