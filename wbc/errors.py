@@ -11,3 +11,7 @@ class ConfigError(WbcError, ValueError):
 
 class InputError(WbcError, ValueError):
     """A run-time input (configuration, target, command) is invalid (names the field and the value)."""
+
+
+class LinkError(WbcError, RuntimeError):
+    """The link to the hardware is lost or unusable (port gone, device not answering); names port and device."""

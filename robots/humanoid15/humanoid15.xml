@@ -18,9 +18,11 @@
   <default>
     <joint damping="0.5" armature="0.01"/>
     <geom contype="2" conaffinity="1" rgba="0.75 0.77 0.8 1"/>
-    <position kp="200" kv="10" forcerange="-80 80"/>
+    <!-- Stiff position servos (high-gain Dynamixel-like): gravity sag kp^-1 * torque stays below ~0.01 rad;
+         kv near critical damping of each joint's reflected inertia (implicitfast integrates kv implicitly). -->
+    <position kp="8000" kv="300" forcerange="-300 300"/>
     <default class="arm">
-      <position kp="120" kv="6" forcerange="-40 40"/>
+      <position kp="3000" kv="50" forcerange="-60 60"/>
     </default>
   </default>
 
@@ -127,9 +129,10 @@
   </worldbody>
 
   <actuator>
-    <velocity name="base_x" joint="base_x" kv="400" forcerange="-2000 2000"/>
-    <velocity name="base_y" joint="base_y" kv="400" forcerange="-2000 2000"/>
-    <velocity name="base_yaw" joint="base_yaw" kv="100" forcerange="-500 500"/>
+    <!-- Base: kinematic differential drive tracked by stiff velocity servos (time constant ~15 ms). -->
+    <velocity name="base_x" joint="base_x" kv="4000" forcerange="-5000 5000"/>
+    <velocity name="base_y" joint="base_y" kv="4000" forcerange="-5000 5000"/>
+    <velocity name="base_yaw" joint="base_yaw" kv="600" forcerange="-2000 2000"/>
     <position name="hip_yaw" joint="hip_yaw"/>
     <position name="hip_pitch" joint="hip_pitch"/>
     <position name="hip_roll" joint="hip_roll"/>
