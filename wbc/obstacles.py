@@ -284,7 +284,7 @@ class Scene:
         u2 = u[:, None, :]
         u_cross_p = u2[..., _NEXT] * points[..., _PREV] - u2[..., _PREV] * points[..., _NEXT]
         linear = u @ J_world[:3]
-        angular = (u_cross_p.reshape(-1, 3) @ J_world[3:]).reshape(active.size, 2, -1)
+        angular = (u_cross_p.reshape(-1, 3) @ J_world[3:]).reshape(active.size, 2, self.robot.nv)
         jacobian = ((linear - angular[:, 0]) * self._support[self._slot_a[active]]
                     - (linear - angular[:, 1]) * self._support[self._slot_b[active]])
         return DistanceQuery(active, raw[active], ft[:, :3], ft[:, 3:], -u, jacobian)

@@ -1,0 +1,221 @@
+"""Obstacle files, the collision scene and its distance query (wbc/obstacles.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from wbc.errors import ConfigError
+from wbc.obstacles import Obstacle, Scene, load_obstacles
+from wbc.robot import RobotModel
+
+TABLE = Path(__file__).resolve().parents[1] / "scenarios" / "obstacles" / "table.toml"
+# The left hand's collision capsule in its body frame (humanoid15.xml).
+HAND_FROM, HAND_TO, HAND_RADIUS = np.array([0.03, 0, 0]), np.array([0.225, 0, 0]), 0.035
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return RobotModel()
+
+
+def random_q(robot: RobotModel, rng: np.random.Generator) -> np.ndarray:
+    lo, hi = robot.limits.q_min.copy(), robot.limits.q_max.copy()
+    lo[:3], hi[:3] = -0.2, 0.2  # base joints are unbounded
+    return rng.uniform(lo, hi)
+
+
+def hand_segment_world(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    T_world_hand = robot.data.oMf[robot.model.getFrameId("left_hand", pin.FrameType.BODY)]
+    return T_world_hand.act(HAND_FROM), T_world_hand.act(HAND_TO)
+
+
+def segment_points(a: np.ndarray, b: np.ndarray, n: int = 20001) -> np.ndarray:
+    return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+def row_of(query, scene: Scene, pair: tuple[str, str]) -> int:
+    k = scene.pairs.index(pair)
+    rows = np.flatnonzero(query.pairs == k)
+    assert rows.size == 1, f"pair {pair} not within the cutoff"
+    return int(rows[0])
+
+
+def test_table_file_loads():
+    (table,) = load_obstacles(TABLE)
+    assert table.name == "table" and table.shape == "box"
+    np.testing.assert_allclose(table.size, [0.30, 0.60, 0.02])
+
+
+def test_sphere_distance_is_analytic(robot):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        robot.update(random_q(robot, rng))
+        a, b = hand_segment_world(robot)
+        centre = 0.5 * (a + b) + rng.uniform(-0.15, 0.15, 3) + np.array([0.0, 0.0, 0.2])
+        radius = 0.05
+        scene = Scene(robot, [Obstacle("ball", "sphere", centre, np.array([radius]))], self_collision=False)
+        query = scene.query(robot.q)
+        expected = np.min(np.linalg.norm(segment_points(a, b) - centre, axis=1)) - radius - HAND_RADIUS
+        row = row_of(query, scene, ("left_hand", "ball"))
+        assert query.distance[row] == pytest.approx(expected, abs=1e-6)
+        # Witness points: on the sphere and |p_a - p_b| = |d|, the normal unit and from a toward b.
+        assert np.linalg.norm(query.witness_b[row] - centre) == pytest.approx(radius, abs=1e-6)
+        assert np.linalg.norm(query.witness_a[row] - query.witness_b[row]) == pytest.approx(abs(expected), abs=1e-6)
+        assert np.linalg.norm(query.normal[row]) == pytest.approx(1.0)
+        if expected > 1e-3:
+            np.testing.assert_allclose(query.witness_a[row] + expected * query.normal[row], query.witness_b[row],
+                                       atol=1e-6)
+
+
+def test_box_distance_is_analytic(robot):
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(40):
+        robot.update(random_q(robot, rng))
+        a, b = hand_segment_world(robot)
+        half = rng.uniform(0.05, 0.3, 3)
+        centre = 0.5 * (a + b) + rng.uniform(-0.3, 0.3, 3)
+        angle = rng.uniform(-np.pi, np.pi)
+        quat = np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])  # yaw about world z
+        R = pin.Quaternion(quat[0], *quat[1:]).toRotationMatrix()
+        # Analytic point-box distance in box axes, minimised over a dense sampling of the capsule's axis.
+        local = (segment_points(a, b) - centre) @ R
+        outside = np.maximum(np.abs(local) - half, 0.0)
+        inside = np.minimum(np.max(np.abs(local) - half, axis=1), 0.0)
+        expected = np.min(np.linalg.norm(outside, axis=1) + inside) - HAND_RADIUS
+        if expected <= 1e-3 or expected > 0.29:
+            continue
+        scene = Scene(robot, [Obstacle("box", "box", centre, half, quat)], self_collision=False)
+        query = scene.query(robot.q)
+        row = row_of(query, scene, ("left_hand", "box"))
+        assert query.distance[row] == pytest.approx(expected, abs=2e-6)
+        checked += 1
+    assert checked >= 10
+
+
+def test_distance_jacobians_match_finite_differences(robot):
+    obstacles = [
+        Obstacle("table", "box", np.array([0.7, 0.0, 0.78]), np.array([0.3, 0.6, 0.02])),
+        Obstacle("ball", "sphere", np.array([0.45, 0.25, 1.05]), np.array([0.08])),
+        Obstacle("post", "cylinder", np.array([0.5, -0.3, 1.0]), np.array([0.05, 0.2]),
+                 np.array([np.cos(0.3), np.sin(0.3), 0.0, 0.0])),
+        Obstacle("bar", "capsule", np.array([0.3, 0.0, 1.3]), np.array([0.04, 0.1])),
+    ]
+    scene = Scene(robot, obstacles)
+    rng = np.random.default_rng(5)
+    h = 1e-5
+    checked_self = checked_obstacle = 0
+    for _ in range(8):
+        q = random_q(robot, rng)
+        query = scene.query(q)
+        pairs, jacobian = query.pairs.copy(), query.jacobian.copy()
+        fd = np.full_like(jacobian, np.nan)
+        for i in range(robot.nv):
+            step = np.zeros(robot.nv)
+            step[i] = h
+            plus, minus = scene.query(q + step), scene.query(q - step)
+            d_plus = dict(zip(plus.pairs.tolist(), plus.distance, strict=True))
+            d_minus = dict(zip(minus.pairs.tolist(), minus.distance, strict=True))
+            for row, k in enumerate(pairs.tolist()):
+                if k in d_plus and k in d_minus:
+                    fd[row, i] = (d_plus[k] - d_minus[k]) / (2 * h)
+        for row, k in enumerate(pairs.tolist()):
+            # GJK (cylinder pairs) is accurate to ~1e-7 m, the closed-form primitives to ~1e-12.
+            tol = 2e-5 if "post" in scene.pairs[k] else 1e-6
+            np.testing.assert_allclose(jacobian[row], fd[row], atol=tol, err_msg=str(scene.pairs[k]))
+            checked_self += int(k in scene.self_pairs)
+            checked_obstacle += int(k in scene.obstacle_pairs)
+    assert checked_self > 20 and checked_obstacle > 5
+
+
+def test_penetration_gives_negative_distance_and_a_consistent_gradient(robot):
+    robot.update(robot.q_home)
+    a, b = hand_segment_world(robot)
+    centre = 0.5 * (a + b) + np.array([0.0, 0.0, 0.08])
+    scene = Scene(robot, [Obstacle("ball", "sphere", centre, np.array([0.06]))], self_collision=False)
+    q = robot.q_home.copy()
+    query = scene.query(q)
+    row = row_of(query, scene, ("left_hand", "ball"))
+    assert query.distance[row] == pytest.approx(0.08 - 0.06 - HAND_RADIUS, abs=1e-6)
+    jacobian = query.jacobian[row].copy()
+    i = robot.joint_names.index("left_shoulder_pitch")
+    step = np.zeros(robot.nv)
+    step[i] = 1e-5
+    d_plus = scene.query(q + step).distance[row]
+    d_minus = scene.query(q - step).distance[row]
+    assert jacobian[i] == pytest.approx((d_plus - d_minus) / 2e-5, abs=1e-6)
+
+
+def test_self_collision_pairs_skip_adjacent_links(robot):
+    scene = Scene(robot)
+    assert len(scene.obstacle_pairs) == 0
+    assert ("left_forearm", "left_hand") not in scene.pairs
+    assert ("left_upper_arm", "shoulder_bar") not in scene.pairs
+    assert ("left_hand", "right_hand") in scene.pairs and ("left_hand", "torso") in scene.pairs
+    assert ("left_upper_arm", "left_hand") in scene.pairs
+    query = scene.query(robot.q_home)
+    assert np.all(query.distance > 0.03)  # nothing touches at home
+    nearest = query.nearest()
+    assert scene.pairs[query.pairs[nearest]] in {("left_upper_arm", "torso"), ("right_upper_arm", "torso")}
+
+
+def test_far_pairs_are_left_out(robot):
+    far = Obstacle("far", "sphere", np.array([5.0, 0.0, 1.0]), np.array([0.1]))
+    scene = Scene(robot, [far], self_collision=False, cutoff=0.3)
+    query = scene.query(robot.q_home)
+    assert query.pairs.size == 0 and query.nearest() is None
+    assert query.jacobian.shape == (0, robot.nv)
+
+
+def test_obstacle_name_clashing_with_a_robot_geom_is_rejected(robot):
+    with pytest.raises(ConfigError, match="torso"):
+        Scene(robot, [Obstacle("torso", "sphere", np.zeros(3), np.array([0.1]))])
+
+
+VALID = {"name": "t", "shape": "box", "pos": [0.7, 0.0, 0.78], "size": [0.3, 0.6, 0.02]}
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ({k: v for k, v in VALID.items() if k != "size"}, r"obstacles\[1\] \('t'\): missing field size"),
+        ({**VALID, "shape": "cone"}, r"obstacles\[1\] \('t'\): field shape = 'cone'"),
+        ({**VALID, "size": [0.3, 0.6]}, r"obstacles\[1\] \('t'\): field size = \[0.3, 0.6\]: expected 3"),
+        ({**VALID, "size": [0.3, -0.6, 0.1]}, r"field size = .* must be > 0"),
+        ({**VALID, "pos": [0.7, "x", 0.78]}, r"obstacles\[1\] \('t'\): field pos = "),
+        ({**VALID, "quat": [1.0, 1.0, 0.0, 0.0]}, r"field quat = .*unit quaternion"),
+        ({**VALID, "colour": "red"}, r"obstacles\[1\] \('t'\): unknown field\(s\) \['colour'\]"),
+        ({**VALID, "name": "first"}, r"obstacles\[1\] \('first'\): field name = 'first': duplicate"),
+        ({**VALID, "name": 3}, r"obstacles\[1\]: field name = 3"),
+        ("box", r"obstacles\[1\] = 'box': expected a table"),
+    ],
+)
+def test_malformed_obstacle_entries_name_the_entry_and_field(tmp_path, entry, message):
+    path = tmp_path / "obstacles.json"
+    path.write_text(json.dumps({"obstacles": [{**VALID, "name": "first"}, entry]}))
+    with pytest.raises(ConfigError, match=message):
+        load_obstacles(path)
+
+
+def test_malformed_obstacle_files(tmp_path):
+    bad_toml = tmp_path / "bad.toml"
+    bad_toml.write_text("[[obstacles]]\nname = \n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_obstacles(bad_toml)
+    no_list = tmp_path / "none.toml"
+    no_list.write_text('name = "table"\n')
+    with pytest.raises(ConfigError, match="top-level list 'obstacles'"):
+        load_obstacles(no_list)
+    with pytest.raises(ConfigError, match="unknown obstacle file type"):
+        load_obstacles(tmp_path / "obstacles.yaml")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_obstacles(tmp_path / "missing.toml")
+    toml = tmp_path / "ok.toml"
+    toml.write_text('[[obstacles]]\nname = "ball"\nshape = "sphere"\npos = [1, 0, 1]\nsize = [0.1]\n')
+    (ball,) = load_obstacles(toml)
+    np.testing.assert_allclose(ball.quat, [1, 0, 0, 0])
