@@ -1,5 +1,8 @@
 """Tasks of the differential-IK QP, one class per file (see ``wbc.tasks.base``)."""
 
 from wbc.tasks.base import Objective, Task
+from wbc.tasks.damping import DampingTask
+from wbc.tasks.frame import FrameTask
+from wbc.tasks.posture import PostureTask
 
-__all__ = ["Objective", "Task"]
+__all__ = ["DampingTask", "FrameTask", "Objective", "PostureTask", "Task"]

@@ -29,6 +29,19 @@ class Objective:
     c: np.ndarray
 
 
+def finite_array(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
+    """``value`` as a new float array of ``shape``, or an ``InputError`` naming ``field`` and the value."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{field} = {value!r}: expected numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise InputError(f"{field}: shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{field} = {arr.tolist()}: not finite")
+    return arr
+
+
 class Task(ABC):
     """Base class of every task. Subclasses implement ``compute_error`` and ``compute_jacobian``."""
 
@@ -79,10 +92,13 @@ class Task(ABC):
     def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
         """∂e/∂q (k, nv), so that e(q + Δq) ≈ e(q) + J Δq."""
 
+    def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+        """(e, J) together; tasks override it when both share work (a placement, a logarithm)."""
+        return self.compute_error(robot), self.compute_jacobian(robot)
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         """The task's term of the QP objective (see the module docstring)."""
-        e = self.compute_error(robot)
-        J = self.compute_jacobian(robot)
+        e, J = self.compute_error_and_jacobian(robot)
         w = np.broadcast_to(self.weight, e.shape)
         WJ = J * w[:, None]
         H = J.T @ WJ

@@ -1,0 +1,148 @@
+"""Pose of a frame in the world (method.md 0: LWA working Jacobian; the paper's non-coordinated hand task).
+
+Error (k,) with k = 6, 3 or 3 for ``mode`` 'pose', 'position' or 'orientation', rows [position; rotation]:
+
+    e_p = p_world_frame − p_world_target                   (3,) metres, world axes
+    e_R = log₃(R_world_frame · R_world_targetᵀ)            (3,) radians, world axes
+
+so e = 0 at the target and, with the LWA Jacobian [J_v; J_ω] of the frame (6, nv),
+
+    ∂e_p/∂q = J_v,    ∂e_R/∂q = Jlog₃(R_err)ᵀ J_ω          (Jlog₃ = right-Jacobian inverse of SO(3);
+                                                             its transpose is the left one, since the
+                                                             world angular velocity perturbs R_err on the left)
+
+Position and rotation are decoupled and both live in world axes, so a zero orientation weight gives an exact
+position-only task and per-row weights act on world x, y, z.
+
+Mapping to mink's ``FrameTask`` (mink 1.3): mink uses e_mink = log₆(T_frame⁻¹ T_target) (a body twist in the
+frame's axes, SE(3) log) with J_mink = −Jlog₆(T_target⁻¹ T_frame) J_local. Exactly,
+
+    e_mink = −log₆(SE3(R*ᵀ exp₃(e_R) R*, R*ᵀ e_p))          (R* = R_world_target)
+
+and J_mink = (∂e_mink/∂e) J; at the target J_mink = −blkdiag(Rᵀ, Rᵀ) J. mink's ``position_cost`` c is the
+square root of our weight (our ``position_weight`` = c²); both minimise ‖√W (J Δq + gain·e)‖².
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from wbc.errors import InputError
+from wbc.robot import RobotModel
+from wbc.tasks.base import Task, finite_array
+
+_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
+_ROTATION_TOL = 1e-6
+
+
+def check_rotation(value: object, field: str) -> np.ndarray:
+    """A (3, 3) rotation matrix (orthonormal within 1e-6, det +1), or an ``InputError`` naming ``field``."""
+    R = finite_array(value, (3, 3), field)
+    if np.abs(R.T @ R - np.eye(3)).max() > _ROTATION_TOL or np.linalg.det(R) < 0.0:
+        raise InputError(f"{field} = {R.tolist()}: not a rotation matrix")
+    return R
+
+
+def check_target(target: pin.SE3 | np.ndarray, rotation: np.ndarray | None, field: str
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(position (3,), rotation (3, 3) or None) of a target given as pin.SE3 or as a position (+ rotation)."""
+    if isinstance(target, pin.SE3):
+        if rotation is not None:
+            raise InputError(f"{field}: give a rotation only with a position, not with a pin.SE3")
+        return (finite_array(target.translation, (3,), f"{field}.translation"),
+                check_rotation(target.rotation, f"{field}.rotation"))
+    position = finite_array(target, (3,), f"{field}.position")
+    return position, None if rotation is None else check_rotation(rotation, f"{field}.rotation")
+
+
+def pose_error_and_jacobian(R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
+                            p_target: np.ndarray, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+    """The decoupled pose error of the module docstring and its Jacobian, in the axes of ``J`` (6, nv)."""
+    if rows.start == 3:
+        e_p, J_p = np.empty(0), np.empty((0, J.shape[1]))
+    else:
+        e_p, J_p = p - p_target, J[:3]
+    if rows.stop == 3:
+        return e_p, J_p.copy()
+    R_err = R @ R_target.T
+    e_R = pin.log3(R_err)
+    J_R = pin.Jlog3(R_err).T @ J[3:]
+    return np.concatenate((e_p, e_R)), np.concatenate((J_p, J_R))
+
+
+def row_weights(position_weight: float | np.ndarray, orientation_weight: float | np.ndarray, rows: slice,
+                name: str) -> np.ndarray:
+    """Per-row weights (k,) from a position and an orientation weight, each a number or (3,)."""
+    parts = []
+    for field, value, used in (("position_weight", position_weight, rows.start == 0),
+                               ("orientation_weight", orientation_weight, rows.stop == 6)):
+        arr = np.array(value, dtype=float)
+        if arr.shape not in ((), (3,)) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise InputError(f"{name}.{field} = {value!r}: expected a non-negative number or 3 numbers")
+        if used:
+            parts.append(np.broadcast_to(arr, (3,)))
+    return np.concatenate(parts)
+
+
+class FrameTask(Task):
+    """Drive a frame (a hand or any frame of the model) to a world pose; see the module docstring.
+
+    Args:
+        robot: the model (frame and shapes are resolved once here).
+        frame: a frame name, or 'left' / 'right' for that hand's tip frame.
+        position_weight, orientation_weight: 1/m² and 1/rad², a number or 3 per-axis values (world axes).
+        mode: 'pose' (6 rows), 'position' or 'orientation' (3 rows).
+        gain, lm_damping, name: see ``wbc.tasks.base``.
+
+    A target far out of reach is fine: the QP makes the best step it can.
+    """
+
+    def __init__(self, robot: RobotModel, frame: str, position_weight: float | np.ndarray = 1.0,
+                 orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", gain: float = 1.0,
+                 lm_damping: float = 0.0, name: str | None = None) -> None:
+        name = name or f"FrameTask({frame})"
+        if mode not in _ROWS:
+            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(_ROWS)}")
+        self.frame = robot.hand_frame(frame) if frame in ("left", "right") else frame
+        robot.frame_id(self.frame)  # unknown frames fail here, naming the frame
+        self.mode = mode
+        self._rows = _ROWS[mode]
+        super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
+                         name)
+        self.p_world_target: np.ndarray | None = None
+        self.R_world_target: np.ndarray | None = None
+
+    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
+        """Target as ``pin.SE3`` T_world_target, or a position (3,) with an optional rotation (3, 3).
+
+        A position alone keeps the previous target rotation (needed only in 'pose'/'orientation' mode).
+        """
+        p, R = check_target(target, rotation, f"{self.name}.target")
+        self.p_world_target = p
+        if R is not None:
+            self.R_world_target = R
+
+    def set_target_from_configuration(self, robot: RobotModel) -> None:
+        """Target = the frame's current world pose (after ``robot.update``)."""
+        self.set_target(robot.placement(self.frame))
+
+    def _target(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.p_world_target is None:
+            raise InputError(f"{self.name}.target: not set (call set_target)")
+        if self.R_world_target is None and self.mode != "position":
+            raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
+        R = self.R_world_target if self.R_world_target is not None else np.eye(3)
+        return self.p_world_target, R
+
+    def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+        p_world_target, R_world_target = self._target()
+        T_world_frame = robot.placement(self.frame)
+        return pose_error_and_jacobian(T_world_frame.rotation, T_world_frame.translation,
+                                       robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
+
+    def compute_error(self, robot: RobotModel) -> np.ndarray:
+        return self.compute_error_and_jacobian(robot)[0]
+
+    def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
+        return self.compute_error_and_jacobian(robot)[1]

@@ -1,0 +1,73 @@
+"""Joint posture: pull selected joints toward a reference configuration (regularisation; cf. mink PostureTask).
+
+Error e = q[S] − q*[S] (k,) over the selected joints S (radians or metres), Jacobian J = I[S] (k, nv),
+constant. The default selection is every joint except the mobile base's planar pose (a posture on the base
+would drag the robot back to the origin of the world); pass ``joints`` to choose. Our joints are 1-DoF
+slides and hinges (nq = nv), so q − q* is the configuration difference (mink's q ⊖ q*). Weight 1/unit².
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from wbc.errors import InputError
+from wbc.robot import RobotModel
+from wbc.tasks.base import Objective, Task, finite_array
+
+
+class PostureTask(Task):
+    """Posture task; ``weight`` is a number or one value per selected joint (k,)."""
+
+    def __init__(self, robot: RobotModel, weight: float | np.ndarray = 1.0, target: np.ndarray | None = None,
+                 joints: Sequence[str] | None = None, gain: float = 1.0, lm_damping: float = 0.0,
+                 name: str | None = None) -> None:
+        name = name or "PostureTask"
+        if joints is None:
+            base = set(robot.group_indices.get("base", np.empty(0, dtype=int)).tolist())
+            self.indices = np.array([i for i in range(robot.nv) if i not in base], dtype=int)
+        else:
+            try:
+                self.indices = robot.indices(list(joints), field=f"{name}.joints")
+            except Exception as exc:  # ConfigError from the model; a run-time caller gets an InputError
+                raise InputError(str(exc)) from None
+        if self.indices.size == 0 or np.unique(self.indices).size != self.indices.size:
+            raise InputError(f"{name}.joints = {joints!r}: expected distinct joints, at least one")
+        k = self.indices.size
+        arr = np.asarray(weight, dtype=float)
+        if arr.shape not in ((), (k,)):
+            raise InputError(f"{name}.weight: shape {arr.shape}, expected a number or ({k},)")
+        super().__init__(weight, gain, lm_damping, name)
+        self.nv = robot.nv
+        self._J = np.eye(robot.nv)[self.indices]
+        self._J.setflags(write=False)
+        self.q_target = robot.q_home.copy()
+        if target is not None:
+            self.set_target(target)
+
+    def set_target(self, q_target: np.ndarray) -> None:
+        """Reference configuration, shape (nq,) (only the selected entries matter)."""
+        self.q_target = finite_array(q_target, (self.nv,), f"{self.name}.target")
+
+    def set_target_from_configuration(self, robot: RobotModel) -> None:
+        """Reference = the robot's current configuration."""
+        self.set_target(robot.q)
+
+    def compute_error(self, robot: RobotModel) -> np.ndarray:
+        return robot.q[self.indices] - self.q_target[self.indices]
+
+    def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
+        return self._J
+
+    def compute_qp_objective(self, robot: RobotModel) -> Objective:
+        # J is a row selection: JᵀWJ is diagonal, so skip the (k, nv) products of the generic formula.
+        e = self.compute_error(robot)
+        w = np.broadcast_to(self.weight, e.shape)
+        d = np.zeros(self.nv)
+        d[self.indices] = w
+        c = np.zeros(self.nv)
+        c[self.indices] = self.gain * w * e
+        if self.lm_damping > 0.0:
+            d += self.lm_damping * float(e @ (w * e))
+        return Objective(np.diag(d), c)
