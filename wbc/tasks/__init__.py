@@ -4,5 +4,6 @@ from wbc.tasks.base import Objective, Task
 from wbc.tasks.damping import DampingTask
 from wbc.tasks.frame import FrameTask
 from wbc.tasks.posture import PostureTask
+from wbc.tasks.relative_frame import RelativeFrameTask
 
-__all__ = ["DampingTask", "FrameTask", "Objective", "PostureTask", "Task"]
+__all__ = ["DampingTask", "FrameTask", "Objective", "PostureTask", "RelativeFrameTask", "Task"]

@@ -32,7 +32,7 @@ from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks.base import Task, finite_array
 
-_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
+POSE_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
 _ROTATION_TOL = 1e-6
 
 
@@ -102,12 +102,12 @@ class FrameTask(Task):
                  orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", gain: float = 1.0,
                  lm_damping: float = 0.0, name: str | None = None) -> None:
         name = name or f"FrameTask({frame})"
-        if mode not in _ROWS:
-            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(_ROWS)}")
+        if mode not in POSE_ROWS:
+            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
         self.frame = robot.hand_frame(frame) if frame in ("left", "right") else frame
         robot.frame_id(self.frame)  # unknown frames fail here, naming the frame
         self.mode = mode
-        self._rows = _ROWS[mode]
+        self._rows = POSE_ROWS[mode]
         super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
                          name)
         self.p_world_target: np.ndarray | None = None

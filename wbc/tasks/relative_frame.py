@@ -1,0 +1,100 @@
+"""Pose of the right hand in the left-hand frame, T_left_right (paper eqs 5-8, method.md 1; coordinated task).
+
+Holding an object between the hands means holding T_left_right = T_world_left⁻¹ T_world_right constant while
+both hands move. Error (6,) (or 3 rows in 'position' / 'orientation' mode), in left-hand axes:
+
+    e_p = p_left_right − p_left_target                     metres
+    e_R = log₃(R_left_right · R_left_targetᵀ)              radians
+
+Jacobian: the relative Jacobian J_rel (6, nv) of method.md 1, [ṗ_LR^L; ω_LR^L] = J_rel q̇, built from the
+cached LWA Jacobians in the Jamisola–Roberts form J_rel = Ω(J_R − Ψ(r)J_L), r = p_R − p_L, Ω = blkdiag(Rᵀ, Rᵀ),
+R = R_world_left; then ∂e_p/∂q = J_rel,v and ∂e_R/∂q = Jlog₃(R_err)ᵀ J_rel,ω (as in ``wbc.tasks.frame``).
+The columns of the shared torso joints vanish identically (method.md 1).
+
+Mapping to mink's ``RelativeFrameTask(frame=right hand, root=left hand)``: mink uses
+e_mink = log₆(T_target⁻¹ T_left_right) with J_mink = Jlog₆(·)(J^b_R − Ad(T_left_right⁻¹) J^b_L) — note the
+sign is opposite to mink's FrameTask. Exactly, e_mink = +log₆(SE3(R*ᵀ exp₃(e_R) R*, R*ᵀ e_p)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from wbc.errors import InputError
+from wbc.robot import RobotModel
+from wbc.tasks.base import Task
+from wbc.tasks.frame import POSE_ROWS, check_target, pose_error_and_jacobian, row_weights
+
+
+class RelativeFrameTask(Task):
+    """Drive T_left_right (the ``frame`` in the ``root`` frame; default right hand in left hand) to a target.
+
+    Args:
+        robot: the model.
+        frame, root: frame names (default the right and the left hand tip).
+        position_weight, orientation_weight: 1/m², 1/rad², a number or 3 values (root axes).
+        mode: 'pose', 'position' or 'orientation'.
+    """
+
+    def __init__(self, robot: RobotModel, position_weight: float | np.ndarray = 1.0,
+                 orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", frame: str | None = None,
+                 root: str | None = None, gain: float = 1.0, lm_damping: float = 0.0,
+                 name: str | None = None) -> None:
+        name = name or "RelativeFrameTask"
+        if mode not in POSE_ROWS:
+            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
+        self.frame = frame or robot.hand_frame("right")
+        self.root = root or robot.hand_frame("left")
+        for field in ("frame", "root"):
+            try:
+                robot.frame_id(getattr(self, field))
+            except InputError as exc:
+                raise InputError(f"{name}.{field}: {exc}") from None
+        self.mode = mode
+        self._rows = POSE_ROWS[mode]
+        super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
+                         name)
+        self.p_left_target: np.ndarray | None = None
+        self.R_left_target: np.ndarray | None = None
+
+    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
+        """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes."""
+        p, R = check_target(target, rotation, f"{self.name}.target")
+        self.p_left_target = p
+        if R is not None:
+            self.R_left_target = R
+
+    def set_target_from_configuration(self, robot: RobotModel) -> None:
+        """Target = the current relative pose (hold what the hands grasp)."""
+        self.set_target(robot.placement(self.root).actInv(robot.placement(self.frame)))
+
+    def relative_jacobian(self, robot: RobotModel) -> np.ndarray:
+        """J_rel (6, nv) in root axes (method.md 1)."""
+        T_world_left = robot.placement(self.root)
+        R_world_left = T_world_left.rotation
+        J_left = robot.jacobian(self.root)
+        J_right = robot.jacobian(self.frame)
+        r_world = robot.placement(self.frame).translation - T_world_left.translation
+        J_rel = np.empty_like(J_right)
+        # ṗ_LR^L = Rᵀ(v_R − v_L + r × ω_L): the cross product with ω_L is the Ψ(r) shift of method.md 1
+        J_rel[:3] = R_world_left.T @ (J_right[:3] - J_left[:3] + pin.skew(r_world) @ J_left[3:])
+        J_rel[3:] = R_world_left.T @ (J_right[3:] - J_left[3:])
+        return J_rel
+
+    def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+        if self.p_left_target is None:
+            raise InputError(f"{self.name}.target: not set (call set_target)")
+        if self.R_left_target is None and self.mode != "position":
+            raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
+        T_left_right = robot.placement(self.root).actInv(robot.placement(self.frame))
+        R_left_target = self.R_left_target if self.R_left_target is not None else np.eye(3)
+        return pose_error_and_jacobian(T_left_right.rotation, T_left_right.translation,
+                                       self.relative_jacobian(robot), R_left_target, self.p_left_target,
+                                       self._rows)
+
+    def compute_error(self, robot: RobotModel) -> np.ndarray:
+        return self.compute_error_and_jacobian(robot)[0]
+
+    def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
+        return self.compute_error_and_jacobian(robot)[1]
