@@ -187,7 +187,10 @@ def obstacle_potential_gradient(
     revolute joints. Pairs with d = inf (beyond a query cutoff) contribute 0.
     """
     d = np.atleast_1d(np.asarray(d, dtype=float))
-    distance_jacobian = np.asarray(distance_jacobian, dtype=float).reshape(d.size, -1)
+    distance_jacobian = np.atleast_2d(np.asarray(distance_jacobian, dtype=float))
+    if distance_jacobian.shape[0] != d.size:
+        raise InputError(f"distance_jacobian: shape {distance_jacobian.shape}, expected ({d.size}, n) for "
+                         f"{d.size} distances")
     fprime = obstacle_potential_derivative(d, rho, alpha, beta, d_min)
     return np.clip(fprime @ distance_jacobian, -WEIGHT_CAP, WEIGHT_CAP)
 

@@ -1,0 +1,204 @@
+"""Joint-limit and obstacle penalties (wbc/analysis/penalties.py; P eqs 12-23, method.md 3-5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import central_difference
+from wbc.analysis.penalties import (
+    WEIGHT_CAP,
+    PenaltyParameters,
+    directional_joint_limit_weights,
+    directional_obstacle_weights,
+    in_collision,
+    joint_limit_criterion,
+    joint_limit_factor,
+    joint_limit_gradient,
+    motion_joint_limit_weights,
+    motion_obstacle_weights,
+    obstacle_diagnostic,
+    obstacle_potential,
+    obstacle_potential_derivative,
+    obstacle_potential_gradient,
+    penalties,
+)
+from wbc.errors import InputError
+
+Q_MIN = np.array([-2.6, -0.3, -1.5, -1.3, -1.2, -0.8, -np.inf])
+Q_MAX = np.array([0.8, 1.6, 1.5, 1.5, 1.2, 0.8, np.inf])
+MID = np.append(0.5 * (Q_MIN[:-1] + Q_MAX[:-1]), 0.3)
+
+fraction = st.floats(0.01, 0.99)
+
+
+def q_at(fractions: np.ndarray) -> np.ndarray:
+    """Joint positions at fractions of the range (the unbounded last joint at fraction*10 - 5)."""
+    return np.append(Q_MIN[:-1] + fractions[:-1] * (Q_MAX[:-1] - Q_MIN[:-1]), 10 * fractions[-1] - 5)
+
+
+# -- joint limits --------------------------------------------------------------------------------------
+
+def test_mid_range_is_neutral():
+    np.testing.assert_allclose(joint_limit_criterion(MID, Q_MIN, Q_MAX), 1.0)
+    np.testing.assert_allclose(joint_limit_gradient(MID, Q_MIN, Q_MAX), 0.0, atol=1e-12)
+    for w in directional_joint_limit_weights(MID, Q_MIN, Q_MAX):
+        np.testing.assert_allclose(w, 1.0)
+    np.testing.assert_allclose(motion_joint_limit_weights(MID, None, Q_MIN, Q_MAX), 1.0)
+    assert joint_limit_factor(MID, Q_MIN, Q_MAX, k=50) == pytest.approx(1.0)
+    # Simox's un-normalised factor is far below 1 at mid-range (method.md 4): 1 - exp(-50 / 4^6).
+    assert joint_limit_factor(MID, Q_MIN, Q_MAX, k=50, normalize=False) == pytest.approx(1 - np.exp(-50 / 4**6))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(fraction, min_size=7, max_size=7))
+def test_joint_limit_gradient_matches_finite_differences(fractions):
+    q = q_at(np.array(fractions))
+    fd = central_difference(lambda x: joint_limit_criterion(x, Q_MIN, Q_MAX).sum(), q, h=1e-7)
+    np.testing.assert_allclose(joint_limit_gradient(q, Q_MIN, Q_MAX), fd, rtol=1e-5, atol=1e-5)
+
+
+def test_unbounded_joint_is_never_penalised():
+    q = MID.copy()
+    for value in (-1e6, 0.0, 1e6):
+        q[-1] = value
+        assert joint_limit_criterion(q, Q_MIN, Q_MAX)[-1] == 1.0
+        assert joint_limit_gradient(q, Q_MIN, Q_MAX)[-1] == 0.0
+        w_minus, w_plus = directional_joint_limit_weights(q, Q_MIN, Q_MAX)
+        assert w_minus[-1] == w_plus[-1] == 1.0
+        assert joint_limit_factor(q, Q_MIN, Q_MAX) == pytest.approx(1.0)
+
+
+def test_weights_grow_monotonically_toward_the_nearer_limit_only():
+    lo, hi = np.array([-1.0]), np.array([2.0])
+    up = np.linspace(0.5, 2.0 - 1e-9, 400)      # mid-range to the upper limit
+    down = np.linspace(0.5, -1.0 + 1e-9, 400)   # mid-range to the lower limit
+    w_up = np.array([directional_joint_limit_weights(np.array([x]), lo, hi) for x in up])[:, :, 0]
+    w_down = np.array([directional_joint_limit_weights(np.array([x]), lo, hi) for x in down])[:, :, 0]
+    # Upper half: only positive motion (toward the upper limit) is penalised, and more so nearer it.
+    np.testing.assert_array_equal(w_up[1:, 0], 1.0)
+    assert np.all(np.diff(w_up[:, 1]) > 0) and w_up[-1, 1] > 1e8
+    np.testing.assert_array_equal(w_down[1:, 1], 1.0)
+    assert np.all(np.diff(w_down[:, 0]) > 0) and w_down[-1, 0] > 1e8
+    factor = [joint_limit_factor(np.array([x]), lo, hi, k=5) for x in up]
+    assert np.all(np.diff(factor) < 0) and factor[-1] < 1e-7
+    pen = penalties(w_up[:, 1])
+    assert pen[0] == 1.0 and np.all(np.diff(pen) < 0) and pen[-1] < 1e-4
+
+
+@pytest.mark.parametrize("q", [-1.0, 2.0, -5.0, 7.0, -1.0 + 1e-12, 2.0 - 1e-13])
+def test_at_and_beyond_a_limit_everything_is_finite(q):
+    lo, hi, x = np.array([-1.0]), np.array([2.0]), np.array([q])
+    values = [joint_limit_criterion(x, lo, hi), joint_limit_gradient(x, lo, hi),
+              *directional_joint_limit_weights(x, lo, hi), motion_joint_limit_weights(x, None, lo, hi)]
+    for v in values:
+        assert np.all(np.isfinite(v))
+    g = joint_limit_gradient(x, lo, hi)[0]
+    assert abs(g) == WEIGHT_CAP and np.sign(g) == np.sign(q - 0.5)
+    factor = joint_limit_factor(x, lo, hi, k=50)
+    assert 0.0 <= factor < 1e-7
+    assert 0.0 < penalties(1.0 + abs(g)) <= 1e-5
+
+
+def test_motion_weights_follow_the_previous_velocity():
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    q = np.array([0.8, 0.8])  # both in the upper half
+    weight = 1.0 + abs(joint_limit_gradient(q, lo, hi)[0])
+    w = motion_joint_limit_weights(q, np.array([0.1, -0.1]), lo, hi)
+    np.testing.assert_allclose(w, [weight, 1.0])  # toward the limit, away from it
+    np.testing.assert_allclose(motion_joint_limit_weights(q, None, lo, hi), [weight, weight])
+    np.testing.assert_allclose(motion_joint_limit_weights(q, np.zeros(2), lo, hi), [weight, weight])
+
+
+def test_bad_bounds_are_rejected():
+    with pytest.raises(InputError, match="q_min"):
+        joint_limit_gradient(np.zeros(2), np.array([0.0, 1.0]), np.array([1.0, 1.0]))
+
+
+# -- obstacles -----------------------------------------------------------------------------------------
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.002, 1.0), st.floats(0.0, 60.0), st.floats(0.0, 3.0), st.floats(0.1, 5.0))
+def test_potential_derivative_matches_finite_differences(d, alpha, beta, rho):
+    h = 1e-6 * d
+    fd = (obstacle_potential(d + h, rho, alpha, beta) - obstacle_potential(d - h, rho, alpha, beta)) / (2 * h)
+    round_off = 1e-9 * obstacle_potential(d, rho, alpha, beta) / d  # ~ f·eps/h
+    assert obstacle_potential_derivative(d, rho, alpha, beta) == pytest.approx(fd, rel=1e-5, abs=round_off)
+
+
+def test_potential_is_monotonic_finite_and_vanishes_far_away():
+    d = np.linspace(-0.1, 2.0, 2001)
+    f = obstacle_potential(d)
+    assert np.all(np.isfinite(f)) and np.all(np.diff(f[d > 1e-6]) < 0)
+    assert obstacle_potential(np.inf) == 0.0 and obstacle_potential_derivative(np.inf) == 0.0
+    assert np.all(np.isfinite(obstacle_potential_derivative(np.array([-1.0, 0.0, 1e-300]))))
+    assert obstacle_potential(0.05, d_min=0.05) == obstacle_potential(1e-6)  # d_min offset, clamped
+
+
+def test_potential_gradient_and_weights_match_finite_differences():
+    # d_p(θ) = smooth functions of θ; their Jacobian rows feed the combined potential gradient.
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(3, 5)) * 0.05, np.array([0.05, 0.12, 0.3])
+
+    def distances(theta):
+        return b + A @ np.sin(theta)
+
+    for _ in range(10):
+        theta = rng.uniform(-0.5, 0.5, 5)
+        jac = A * np.cos(theta)
+        grad = obstacle_potential_gradient(distances(theta), jac)
+        fd = central_difference(lambda t: obstacle_potential(distances(t)).sum(), theta, h=1e-7)
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
+        o_minus, o_plus = directional_obstacle_weights(distances(theta), jac)
+        # Positive motion that raises the potential (closes a gap) is penalised, never both directions.
+        np.testing.assert_allclose(np.maximum(o_minus, o_plus), 1 + np.abs(grad))
+        np.testing.assert_array_equal(o_plus > 1, grad > 0)
+        np.testing.assert_array_equal(o_minus > 1, grad < 0)
+
+
+def test_single_pair_reading_of_eq22():
+    # Positive motion of joint 0 closes the gap (∂d/∂θ0 < 0), of joint 1 opens it, joint 2 does nothing.
+    jac = np.array([[-0.4, 0.3, 0.0]])
+    o_minus, o_plus = directional_obstacle_weights(np.array([0.05]), jac)
+    fprime = obstacle_potential_derivative(0.05)
+    np.testing.assert_allclose(o_plus, [1 + abs(fprime) * 0.4, 1.0, 1.0])
+    np.testing.assert_allclose(o_minus, [1.0, 1 + abs(fprime) * 0.3, 1.0])
+    far_minus, far_plus = directional_obstacle_weights(np.array([2.0]), jac)
+    np.testing.assert_allclose(far_minus, 1.0, atol=1e-30)
+    np.testing.assert_allclose(far_plus, 1.0, atol=1e-30)
+
+
+def test_obstacle_weights_grow_without_bound_as_the_gap_closes_and_stay_finite():
+    jac = np.array([[-0.5, 0.2]])
+    gaps = np.geomspace(1.0, 1e-9, 200)
+    o_plus = np.array([directional_obstacle_weights(np.array([d]), jac)[1][0] for d in gaps])
+    assert np.all(np.diff(o_plus) >= 0) and o_plus[-1] > 1e10 / 2 and np.all(o_plus <= WEIGHT_CAP)
+    for d in (0.0, -0.01):
+        o_minus, o_plus = directional_obstacle_weights(np.array([d]), jac)
+        assert np.all(np.isfinite(o_minus)) and np.all(np.isfinite(o_plus))
+        assert in_collision(np.array([d]))
+    assert not in_collision(np.array([0.01])) and not in_collision(np.zeros(0))
+    assert in_collision(np.array([0.01]), d_min=0.02)
+
+
+def test_no_obstacles_means_no_obstacle_penalty():
+    o_minus, o_plus = directional_obstacle_weights(np.zeros(0), np.zeros((0, 4)))
+    np.testing.assert_array_equal(o_minus, 1.0)
+    np.testing.assert_array_equal(o_plus, 1.0)
+    assert obstacle_diagnostic(o_minus, o_plus) == 1.0
+
+
+def test_motion_obstacle_weights():
+    grad = np.array([2.0, -3.0, 0.0])
+    np.testing.assert_allclose(motion_obstacle_weights(grad, np.array([1.0, 1.0, 1.0])), [3.0, 1.0, 1.0])
+    np.testing.assert_allclose(motion_obstacle_weights(grad, None), [3.0, 4.0, 1.0])
+
+
+@pytest.mark.parametrize("field", ["k", "rho", "alpha", "beta", "d_min", "kappa_rot"])
+def test_parameters_are_validated(field):
+    with pytest.raises(InputError, match=field):
+        PenaltyParameters(**{field: -1.0})
+    with pytest.raises(InputError, match=field):
+        PenaltyParameters(**{field: float("nan")})
