@@ -1,9 +1,10 @@
 """Tasks of the differential-IK QP, one class per file (see ``wbc.tasks.base``)."""
 
 from wbc.tasks.base import Objective, Task
+from wbc.tasks.base_task import BaseTask
 from wbc.tasks.damping import DampingTask
 from wbc.tasks.frame import FrameTask
 from wbc.tasks.posture import PostureTask
 from wbc.tasks.relative_frame import RelativeFrameTask
 
-__all__ = ["DampingTask", "FrameTask", "Objective", "PostureTask", "RelativeFrameTask", "Task"]
+__all__ = ["BaseTask", "DampingTask", "FrameTask", "Objective", "PostureTask", "RelativeFrameTask", "Task"]
