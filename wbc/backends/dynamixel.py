@@ -1,0 +1,268 @@
+"""Dynamixel Protocol 2.0 backend (``dynamixel-sdk``): X-series servos on one serial chain.
+
+Per tick: one group sync read of present velocity and position (addresses 128..135) of every servo, one
+group sync write of goal positions (116) of the joint servos and one of goal velocities (104) of the two
+wheel servos; every ``error_poll_period`` ticks a group sync read of hardware error status (70). Joint
+servos run in position mode (operating mode 3), wheel servos in velocity mode (1).
+
+Units and order as in ``wbc.backends.base``; the servo mapping is in ``hardware.toml`` (``HardwareConfig``).
+Joint targets outside the hardware limits are clamped (and counted) before they are converted to ticks.
+
+Base pose: servos cannot measure it, so it is wheel odometry, integrated from the change of the two wheel
+servos' (multi-turn) present positions between readings: ``d = r (Δθ_l + Δθ_r) / 2``, ``Δψ = r (Δθ_r - Δθ_l)
+/ b``, ``x += d cos(ψ + Δψ/2)``, ``y += d sin(ψ + Δψ/2)``, starting from (0, 0, 0) at ``connect``. It drifts
+with wheel slip like any odometry. The base twist is computed from the present wheel velocities.
+
+A failed transaction (timeout, CRC error) is counted in ``Health.comm_errors`` and the reading is the last
+good one marked ``stale``; a port that fails at the OS level raises ``LinkError``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+import dynamixel_sdk as sdk
+import numpy as np
+
+from wbc.backends.base import Backend
+from wbc.backends.hardware import HardwareConfig, ServoMap
+from wbc.base_kinematics import twist_from_wheel_speeds
+from wbc.errors import LinkError
+from wbc.robot import RobotModel
+from wbc.state import Command, Health, RobotState
+
+# Control table of the X series (Protocol 2.0), addresses and sizes in bytes.
+ADDR_OPERATING_MODE = 11
+ADDR_TORQUE_ENABLE = 64
+ADDR_HARDWARE_ERROR = 70
+ADDR_GOAL_VELOCITY = 104
+ADDR_GOAL_POSITION = 116
+ADDR_PRESENT_VELOCITY = 128  # 4 bytes, followed by present position at 132 (4 bytes)
+ADDR_PRESENT_POSITION = 132
+MODE_VELOCITY = 1
+MODE_POSITION = 3
+
+T = TypeVar("T")
+
+
+def _int32(value: int) -> int:
+    return value - (1 << 32) if value >= 1 << 31 else value
+
+
+def _le32(value: int) -> list[int]:
+    return list(int(value).to_bytes(4, "little", signed=True))
+
+
+class DynamixelBackend(Backend):
+    """The robot on a Dynamixel bus.
+
+    Args:
+        robot: a ``RobotModel`` or a robot name / folder.
+        hardware: a ``HardwareConfig`` or the path of a hardware file (default: the robot folder's
+            ``hardware.toml``).
+        port: serial device, overriding the hardware file's ``port``.
+    """
+
+    def __init__(self, robot: RobotModel | str = "humanoid15", hardware: HardwareConfig | str | Path | None = None,
+                 port: str | None = None) -> None:
+        robot = robot if isinstance(robot, RobotModel) else RobotModel(robot)
+        if not isinstance(hardware, HardwareConfig):
+            hardware = HardwareConfig.load(hardware or robot.description.directory / "hardware.toml", robot)
+        q_min = np.full(robot.nq, -math.inf)
+        q_max = np.full(robot.nq, math.inf)
+        for servo in hardware.joints:
+            q_min[servo.q_index], q_max[servo.q_index] = servo.min, servo.max
+        super().__init__(robot, q_min, q_max)
+        self.hardware = hardware
+        self.port_name = port or hardware.port
+        self._port: sdk.PortHandler | None = None
+        self._packets = sdk.PacketHandler(2.0)
+        self.comm_errors = 0
+        self.servo_errors: dict[str, int] = {}
+        self._reads = 0
+        self._last: RobotState | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Open the port, ping every servo, torque off, set operating modes, read the first state."""
+        port = sdk.PortHandler(self.port_name)
+        try:
+            opened = port.openPort() and port.setBaudRate(self.hardware.baud_rate)
+        except OSError as exc:
+            raise LinkError(f"port {self.port_name!r}: cannot open: {exc}") from exc
+        if not opened:
+            raise LinkError(f"port {self.port_name!r}: cannot open at baud_rate {self.hardware.baud_rate}")
+        self._port = port
+        try:
+            for servo in self.hardware.servos:
+                _, result, _ = self._guard(lambda s=servo: self._packets.ping(port, s.id))
+                if result != sdk.COMM_SUCCESS:
+                    raise LinkError(f"port {self.port_name!r}: servo id {servo.id} ({servo.name}) does not answer "
+                                    f"ping: {self._packets.getTxRxResult(result)}")
+            self._write_all(ADDR_TORQUE_ENABLE, 0)  # operating mode is writable with torque off only
+            for servo in self.hardware.servos:
+                mode = MODE_VELOCITY if servo.q_index < 0 else MODE_POSITION
+                self._write1(servo, ADDR_OPERATING_MODE, mode)
+        except LinkError:
+            self.close()
+            raise
+        self._read_group = sdk.GroupSyncRead(port, self._packets, ADDR_PRESENT_VELOCITY, 8)
+        self._error_group = sdk.GroupSyncRead(port, self._packets, ADDR_HARDWARE_ERROR, 1)
+        for servo in self.hardware.servos:
+            self._read_group.addParam(servo.id)
+            self._error_group.addParam(servo.id)
+        self._goal_positions = sdk.GroupSyncWrite(port, self._packets, ADDR_GOAL_POSITION, 4)
+        self._goal_velocities = sdk.GroupSyncWrite(port, self._packets, ADDR_GOAL_VELOCITY, 4)
+        for servo in self.hardware.joints:
+            self._goal_positions.addParam(servo.id, _le32(servo.zero_offset))
+        for servo in self.hardware.wheels:
+            self._goal_velocities.addParam(servo.id, _le32(0))
+        self.comm_errors, self._reads, self.servo_errors = 0, 0, {}
+        self._wheel_ticks: np.ndarray | None = None
+        self._pose = np.zeros(3)
+        state = self.read_state()
+        if state.health.stale:
+            self.close()
+            raise LinkError(f"port {self.port_name!r}: first sync read failed: {state.health.message}")
+
+    def close(self) -> None:
+        if self._port is not None:
+            port, self._port = self._port, None
+            try:
+                port.closePort()
+            except OSError:
+                pass  # the device is gone already
+
+    # -- one tick ------------------------------------------------------------------------------------
+
+    def read_state(self) -> RobotState:
+        port = self._require()
+        poll = self._reads % self.hardware.error_poll_period == 0
+        self._reads += 1
+        result = self._guard(self._read_group.txRxPacket)
+        if result != sdk.COMM_SUCCESS:
+            return self._stale(self._packets.getTxRxResult(result))
+        q = np.zeros(self.nq)
+        dq = np.zeros(self.nq)
+        unit = self.hardware.velocity_unit
+        for servo in self.hardware.joints:
+            ticks = _int32(self._read_group.getData(servo.id, ADDR_PRESENT_POSITION, 4))
+            velocity = _int32(self._read_group.getData(servo.id, ADDR_PRESENT_VELOCITY, 4))
+            q[servo.q_index] = servo.from_ticks(ticks)
+            dq[servo.q_index] = servo.direction * velocity * unit
+        wheel_ticks = np.array([_int32(self._read_group.getData(w.id, ADDR_PRESENT_POSITION, 4))
+                                for w in self.hardware.wheels])
+        wheel_speeds = np.array([w.direction * _int32(self._read_group.getData(w.id, ADDR_PRESENT_VELOCITY, 4))
+                                 * unit for w in self.hardware.wheels])
+        self._integrate_odometry(wheel_ticks)
+        twist = twist_from_wheel_speeds(wheel_speeds, self.robot.description.base)
+        yaw = self._pose[2]
+        q[self.base_index] = self._pose
+        dq[self.base_index] = (twist[0] * math.cos(yaw), twist[0] * math.sin(yaw), twist[1])
+        if poll:
+            self._poll_errors(port)
+        faults = {name: bits for name, bits in self.servo_errors.items() if bits}
+        health = Health(ok=not faults, comm_errors=self.comm_errors, servo_errors=dict(self.servo_errors),
+                        message=f"servo hardware error {faults}" if faults else "")
+        self._last = RobotState(t=self._t, q=q, dq=dq, base_twist=twist, health=health)
+        return self._last
+
+    def send(self, command: Command) -> None:
+        self._require()
+        q, wheels = self.clamp(command)
+        for servo in self.hardware.joints:
+            self._goal_positions.changeParam(servo.id, _le32(servo.to_ticks(q[servo.q_index])))
+        unit = self.hardware.velocity_unit
+        for servo, speed in zip(self.hardware.wheels, wheels, strict=True):
+            self._goal_velocities.changeParam(servo.id, _le32(round(servo.direction * speed / unit)))
+        for group in (self._goal_positions, self._goal_velocities):
+            if self._guard(group.txPacket) != sdk.COMM_SUCCESS:
+                self.comm_errors += 1
+
+    # -- torque --------------------------------------------------------------------------------------
+
+    def enable(self) -> None:
+        """Goals at the present positions (wheels stopped), then torque on servo by servo."""
+        state = self.read_state()
+        if state.health.stale:
+            raise LinkError(f"port {self.port_name!r}: cannot read the state to enable torque")
+        self.send(Command(t=state.t, q=state.q, dq=np.zeros(self.nq), wheel_speeds=np.zeros(2)))
+        self._write_all(ADDR_TORQUE_ENABLE, 1)
+
+    def disable(self) -> None:
+        self._write_all(ADDR_TORQUE_ENABLE, 0)
+
+    def emergency_stop(self) -> None:
+        """Broadcast torque off (no replies to wait for); ignores a dead port."""
+        if self._port is None:
+            return
+        try:
+            self._packets.write1ByteTxOnly(self._port, sdk.BROADCAST_ID, ADDR_TORQUE_ENABLE, 0)
+        except OSError:
+            pass  # nothing more can be done over a dead link
+
+    def diagnostics(self) -> dict[str, object]:
+        return {**super().diagnostics(), "comm_errors": self.comm_errors}
+
+    # -- internals -----------------------------------------------------------------------------------
+
+    def _require(self) -> sdk.PortHandler:
+        if self._port is None:
+            raise LinkError(f"port {self.port_name!r}: not connected (call connect())")
+        return self._port
+
+    def _guard(self, transaction: Callable[[], T]) -> T:
+        """Run an SDK transaction; an OS-level port failure (device gone) becomes a ``LinkError``."""
+        try:
+            return transaction()
+        except OSError as exc:
+            raise LinkError(f"port {self.port_name!r}: lost: {exc}") from exc
+
+    def _write1(self, servo: ServoMap, address: int, value: int) -> None:
+        port = self._require()
+        result, error = self._guard(lambda: self._packets.write1ByteTxRx(port, servo.id, address, value))
+        if result != sdk.COMM_SUCCESS or error & 0x7F:
+            self.comm_errors += result != sdk.COMM_SUCCESS
+            text = (self._packets.getTxRxResult(result) if result != sdk.COMM_SUCCESS
+                    else self._packets.getRxPacketError(error))
+            raise LinkError(f"port {self.port_name!r}: write of address {address} = {value} to servo id {servo.id} "
+                            f"({servo.name}) failed: {text}")
+
+    def _write_all(self, address: int, value: int) -> None:
+        for servo in self.hardware.servos:
+            self._write1(servo, address, value)
+
+    def _poll_errors(self, port: sdk.PortHandler) -> None:
+        if self._guard(self._error_group.txRxPacket) != sdk.COMM_SUCCESS:
+            self.comm_errors += 1  # positions were fresh; the error status is read again next poll
+            return
+        for servo in self.hardware.servos:
+            self.servo_errors[servo.name] = self._error_group.getData(servo.id, ADDR_HARDWARE_ERROR, 1)
+
+    def _stale(self, why: str) -> RobotState:
+        self.comm_errors += 1
+        last = self._last
+        q = np.full(self.nq, np.nan) if last is None else last.q
+        dq = np.zeros(self.nq) if last is None else last.dq
+        twist = np.zeros(2) if last is None else last.base_twist
+        health = Health(ok=False, stale=True, comm_errors=self.comm_errors, servo_errors=dict(self.servo_errors),
+                        message=why)
+        return RobotState(t=self._t, q=q.copy(), dq=dq.copy(), base_twist=twist.copy(), health=health)
+
+    def _integrate_odometry(self, wheel_ticks: np.ndarray) -> None:
+        if self._wheel_ticks is None:
+            self._wheel_ticks = wheel_ticks
+            return
+        left, right = self.hardware.wheels
+        delta = np.array([left.direction * (wheel_ticks[0] - self._wheel_ticks[0]) / left.ticks_per_radian,
+                          right.direction * (wheel_ticks[1] - self._wheel_ticks[1]) / right.ticks_per_radian])
+        self._wheel_ticks = wheel_ticks
+        base = self.robot.description.base
+        distance = base.wheel_radius * delta.mean()
+        turn = base.wheel_radius * (delta[1] - delta[0]) / base.track_width
+        heading = self._pose[2] + 0.5 * turn
+        self._pose += (distance * math.cos(heading), distance * math.sin(heading), turn)
