@@ -40,9 +40,8 @@ def segment_points(a: np.ndarray, b: np.ndarray, n: int = 20001) -> np.ndarray:
 
 def row_of(query, scene: Scene, pair: tuple[str, str]) -> int:
     k = scene.pairs.index(pair)
-    rows = np.flatnonzero(query.pairs == k)
-    assert rows.size == 1, f"pair {pair} not within the cutoff"
-    return int(rows[0])
+    assert k in query.active, f"pair {pair} not within the cutoff"
+    return k
 
 
 def test_table_file_loads():
@@ -113,21 +112,17 @@ def test_distance_jacobians_match_finite_differences(robot):
     for _ in range(8):
         q = random_q(robot, rng)
         query = scene.query(q)
-        pairs, jacobian = query.pairs.copy(), query.jacobian.copy()
-        fd = np.full_like(jacobian, np.nan)
+        fd = np.zeros_like(query.jacobian)
         for i in range(robot.nv):
             step = np.zeros(robot.nv)
             step[i] = h
-            plus, minus = scene.query(q + step), scene.query(q - step)
-            d_plus = dict(zip(plus.pairs.tolist(), plus.distance, strict=True))
-            d_minus = dict(zip(minus.pairs.tolist(), minus.distance, strict=True))
-            for row, k in enumerate(pairs.tolist()):
-                if k in d_plus and k in d_minus:
-                    fd[row, i] = (d_plus[k] - d_minus[k]) / (2 * h)
-        for row, k in enumerate(pairs.tolist()):
+            plus, minus = scene.query(q + step).distance, scene.query(q - step).distance
+            k = query.active
+            fd[k, i] = (plus[k] - minus[k]) / (2 * h)
+        for k in query.active:
             # GJK (cylinder pairs) is accurate to ~1e-7 m, the closed-form primitives to ~1e-12.
             tol = 2e-5 if "post" in scene.pairs[k] else 1e-6
-            np.testing.assert_allclose(jacobian[row], fd[row], atol=tol, err_msg=str(scene.pairs[k]))
+            np.testing.assert_allclose(query.jacobian[k], fd[k], atol=tol, err_msg=str(scene.pairs[k]))
             checked_self += int(k in scene.self_pairs)
             checked_obstacle += int(k in scene.obstacle_pairs)
     assert checked_self > 20 and checked_obstacle > 5
@@ -159,17 +154,18 @@ def test_self_collision_pairs_skip_adjacent_links(robot):
     assert ("left_hand", "right_hand") in scene.pairs and ("left_hand", "torso") in scene.pairs
     assert ("left_upper_arm", "left_hand") in scene.pairs
     query = scene.query(robot.q_home)
-    assert np.all(query.distance > 0.03)  # nothing touches at home
+    assert np.all(query.distance[query.active] > 0.03)  # nothing touches at home
     nearest = query.nearest()
-    assert scene.pairs[query.pairs[nearest]] in {("left_upper_arm", "torso"), ("right_upper_arm", "torso")}
+    assert np.all(np.isinf(np.delete(query.distance, query.active)))
+    assert scene.pairs[nearest] in {("left_upper_arm", "torso"), ("right_upper_arm", "torso")}
 
 
 def test_far_pairs_are_left_out(robot):
     far = Obstacle("far", "sphere", np.array([5.0, 0.0, 1.0]), np.array([0.1]))
     scene = Scene(robot, [far], self_collision=False, cutoff=0.3)
     query = scene.query(robot.q_home)
-    assert query.pairs.size == 0 and query.nearest() is None
-    assert query.jacobian.shape == (0, robot.nv)
+    assert query.active.size == 0 and query.nearest() is None
+    assert query.jacobian.shape == (len(scene.pairs), robot.nv) and np.all(query.distance == np.inf)
 
 
 def test_obstacle_name_clashing_with_a_robot_geom_is_rejected(robot):

@@ -158,31 +158,26 @@ def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:
 
 @dataclass(frozen=True)
 class DistanceQuery:
-    """Result of ``Scene.query``: the K pairs within the cutoff (nv joints); farther pairs are left out.
+    """Result of ``Scene.query``: one row per pair of ``Scene.pairs`` (P pairs, nv joints).
 
-    pairs (K,): indices into ``Scene.pairs``. distance (K,): signed distance in metres (negative when
-    penetrating). witness_a, witness_b (K, 3): world witness points on geom a (robot) and geom b (obstacle
-    or other robot link). normal (K, 3): unit vector (p_b − p_a)/d, along which moving b away from a
-    increases d. jacobian (K, nv): ∂d/∂q = −normalᵀ(J_a − J_b).
+    active (K,): indices of the pairs within the cutoff; the other rows hold distance +inf and zeros.
+    distance (P,): signed distance in metres (negative when penetrating). witness_a, witness_b (P, 3): world
+    witness points on geom a (robot) and geom b (obstacle or other robot link). normal (P, 3): unit vector
+    (p_b − p_a)/d, along which moving b away from a increases d. jacobian (P, nv): ∂d/∂q = −normalᵀ(J_a − J_b).
+    Fresh arrays each query, so a result can be kept across ticks.
     """
 
-    pairs: np.ndarray
     distance: np.ndarray
     witness_a: np.ndarray
     witness_b: np.ndarray
     normal: np.ndarray
     jacobian: np.ndarray
+    active: np.ndarray
 
     def nearest(self, among: np.ndarray | None = None) -> int | None:
-        """Row of the nearest pair (restricted to the Scene pair indices ``among``), None if there is none."""
-        rows = np.arange(self.pairs.size) if among is None else np.flatnonzero(np.isin(self.pairs, among))
-        return None if rows.size == 0 else int(rows[np.argmin(self.distance[rows])])
-
-    def select(self, among: np.ndarray) -> DistanceQuery:
-        """The rows whose pair is among the Scene pair indices ``among`` (e.g. ``Scene.obstacle_pairs``)."""
-        rows = np.isin(self.pairs, among)
-        return DistanceQuery(self.pairs[rows], self.distance[rows], self.witness_a[rows], self.witness_b[rows],
-                             self.normal[rows], self.jacobian[rows])
+        """Index of the nearest pair (among the pair indices ``among`` if given), None if none is in the cutoff."""
+        idx = self.active if among is None else self.active[np.isin(self.active, among)]
+        return None if idx.size == 0 else int(idx[np.argmin(self.distance[idx])])
 
 
 class Scene:
@@ -287,7 +282,12 @@ class Scene:
         angular = (u_cross_p.reshape(-1, 3) @ J_world[3:]).reshape(active.size, 2, self.robot.nv)
         jacobian = ((linear - angular[:, 0]) * self._support[self._slot_a[active]]
                     - (linear - angular[:, 1]) * self._support[self._slot_b[active]])
-        return DistanceQuery(active, raw[active], ft[:, :3], ft[:, 3:], -u, jacobian)
+        P, nv = len(self.pairs), self.robot.nv
+        out = DistanceQuery(np.full(P, np.inf), np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3)),
+                            np.zeros((P, nv)), active)
+        out.distance[active], out.witness_a[active], out.witness_b[active] = raw[active], ft[:, :3], ft[:, 3:]
+        out.normal[active], out.jacobian[active] = -u, jacobian
+        return out
 
 
 # Index rotations for a row-wise cross product: (a × b)_i = a_{i+1} b_{i+2} − a_{i+2} b_{i+1}.

@@ -34,8 +34,11 @@ from wbc.analysis.penalties import (
     joint_limit_factor,
     obstacle_diagnostic,
     penalties,
+    simox_obstacle_rows,
 )
 from wbc.errors import InputError
+
+OBSTACLE_MODES = ("per_joint", "simox_rows")
 
 
 @cache
@@ -184,24 +187,41 @@ def conventional_and_proposed(
     distance_jacobian: np.ndarray | None = None,
     params: PenaltyParameters | None = None,
     r: int | None = None,
+    obstacle_mode: str = "per_joint",
+    normals: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Conventional (no penalties) and proposed (penalised) measures of one task, side by side (P section 5).
 
     J: (6, n) task Jacobian over the chain's joints; q, q_min, q_max: (n,) those joints' positions and
-    bounds. distances: (p,) robot-obstacle distances in metres and distance_jacobian (p, n) their
-    ∂d/∂θ over the same joints (None: no obstacles). The penalties are per joint: directional joint-limit
-    weights (eq 16) times the per-joint directional obstacle weights (eq 22, method.md 5). In collision
-    (d − d_min < 1e-10) the proposed measures are 0 (Simox). Returns plain floats and lists (JSON-ready).
+    bounds. distances: (p,) robot-obstacle distances in metres and distance_jacobian (p, n) their ∂d/∂θ
+    over the same joints (None: no obstacles). Joint penalties: directional joint-limit weights (eq 16)
+    times, with ``obstacle_mode="per_joint"`` (default), the per-joint directional obstacle weights (eq 22,
+    method.md 5); with "simox_rows" the nearest pair's Cartesian row penalties instead (needs ``normals``
+    (p, 3), unit vectors from the robot toward the obstacle). In collision (d − d_min < 1e-10) the
+    proposed measures are 0 (Simox). Returns plain floats and lists (JSON-ready); ``*_translational``
+    entries use rows 0:3 (8 octants).
     """
     params = params or PenaltyParameters()
+    if obstacle_mode not in OBSTACLE_MODES:
+        raise InputError(f"obstacle_mode = {obstacle_mode!r}: expected one of {list(OBSTACLE_MODES)}")
     J = np.asarray(J, dtype=float)
     n = J.shape[1]
     w_minus, w_plus = directional_joint_limit_weights(q, q_min, q_max)
     if distances is None or np.size(distances) == 0:
-        distances, distance_jacobian = np.zeros(0), np.zeros((0, n))
+        distances, distance_jacobian, normals = np.zeros(0), np.zeros((0, n)), np.zeros((0, 3))
     distances = np.atleast_1d(np.asarray(distances, dtype=float))
-    o_minus, o_plus = directional_obstacle_weights(
-        distances, distance_jacobian, params.rho, params.alpha, params.beta, params.d_min)
+    distance_jacobian = np.atleast_2d(np.asarray(distance_jacobian, dtype=float))
+    shape = (params.rho, params.alpha, params.beta, params.d_min)
+    o_minus, o_plus = directional_obstacle_weights(distances, distance_jacobian, *shape)
+    rows_minus = rows_plus = None
+    if obstacle_mode == "simox_rows":
+        if normals is None:
+            raise InputError("obstacle_mode = 'simox_rows' needs the pairs' normals")
+        o_minus = o_plus = np.ones(n)
+        if distances.size:
+            k = int(np.argmin(distances))
+            rows_minus, rows_plus = simox_obstacle_rows(J.shape[0], float(distances[k]), np.asarray(normals)[k],
+                                                        distance_jacobian[k], *shape)
     pen_minus, pen_plus = penalties(w_minus, o_minus), penalties(w_plus, o_plus)
     colliding = in_collision(distances, params.d_min)
     out: dict[str, Any] = {
@@ -212,10 +232,12 @@ def conventional_and_proposed(
         "in_collision": colliding,
     }
     for label, rows in (("", slice(None)), ("_translational", slice(0, 3))):
-        J_rows = J[rows]
         r_rows = None if label else r
-        w, c = conventional_manipulability(J_rows, r_rows, params.kappa_rot)
-        ext = extended_manipulability(J_rows, pen_minus, pen_plus, kappa_rot=params.kappa_rot, r=r_rows)
+        w, c = conventional_manipulability(J[rows], r_rows, params.kappa_rot)
+        ext = extended_manipulability(
+            J[rows], pen_minus, pen_plus, kappa_rot=params.kappa_rot, r=r_rows,
+            rows_minus=None if rows_minus is None else rows_minus[rows],
+            rows_plus=None if rows_plus is None else rows_plus[rows])
         out[f"conventional{label}"] = {"manipulability": w, "inverse_condition_number": c}
         out[f"proposed{label}"] = {
             "manipulability": 0.0 if colliding else ext.manipulability,

@@ -241,3 +241,26 @@ def penalties(w: np.ndarray, o: np.ndarray | None = None) -> np.ndarray:
     """pen = (w·o)^(-1/2) ∈ (0, 1] (method.md 6 inputs), same shape; o = None means no obstacles."""
     total = np.asarray(w, dtype=float) if o is None else np.asarray(w, dtype=float) * np.asarray(o, dtype=float)
     return 1.0 / np.sqrt(np.minimum(total, WEIGHT_CAP))
+
+
+def simox_obstacle_rows(
+    m: int, d: float, obstacle_direction: np.ndarray, distance_jacobian: np.ndarray, rho: float = 1.0,
+    alpha: float = 40.0, beta: float = 1.0, d_min: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Simox's Cartesian row penalties (P⁻, P⁺), each (m, n), for the nearest pair (method.md 5, static variant).
+
+    obstacle_direction: o (3,), world axes, from the robot's witness point toward the obstacle (p_b − p_a).
+    distance_jacobian: ∂d/∂θ (n,) of that pair; it stands for Simox's (J_vᵀo)/d, here with the witness
+    point's Jacobian. c_j = (1 + |f′(d)|·|∂d/∂θ_j|)^(-1/2); translational row i of P⁺ is cᵀ if o_i > 0
+    (moving along +axis i approaches the obstacle), otherwise row i of P⁻; rotational rows stay 1. In
+    collision (d − d_min < 1e-10) both are 0, so the measure is 0.
+    """
+    grad = np.asarray(distance_jacobian, dtype=float)
+    rows_minus, rows_plus = np.ones((m, grad.size)), np.ones((m, grad.size))
+    if d - d_min < COLLISION_EPS:
+        return 0.0 * rows_minus, 0.0 * rows_plus
+    fprime = obstacle_potential_derivative(d, rho, alpha, beta, d_min)
+    c = penalties(1.0 + np.abs(fprime) * np.abs(grad))
+    for i in range(min(m, 3)):
+        (rows_plus if obstacle_direction[i] > 0 else rows_minus)[i] = c
+    return rows_minus, rows_plus
