@@ -3,8 +3,18 @@
 from wbc.tasks.base import Objective, Task
 from wbc.tasks.base_task import BaseTask
 from wbc.tasks.damping import DampingTask
+from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 from wbc.tasks.frame import FrameTask
 from wbc.tasks.posture import PostureTask
 from wbc.tasks.relative_frame import RelativeFrameTask
 
-__all__ = ["BaseTask", "DampingTask", "FrameTask", "Objective", "PostureTask", "RelativeFrameTask", "Task"]
+__all__ = [
+    "BaseTask",
+    "DampingTask",
+    "EllipsoidAlignmentTask",
+    "FrameTask",
+    "Objective",
+    "PostureTask",
+    "RelativeFrameTask",
+    "Task",
+]
