@@ -5,6 +5,7 @@ from wbc.tasks.base_task import BaseTask
 from wbc.tasks.damping import DampingTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 from wbc.tasks.frame import FrameTask
+from wbc.tasks.manipulability import ManipulabilityTask
 from wbc.tasks.posture import PostureTask
 from wbc.tasks.relative_frame import RelativeFrameTask
 
@@ -13,6 +14,7 @@ __all__ = [
     "DampingTask",
     "EllipsoidAlignmentTask",
     "FrameTask",
+    "ManipulabilityTask",
     "Objective",
     "PostureTask",
     "RelativeFrameTask",

@@ -1,0 +1,63 @@
+"""ManipulabilityTask: Jacobian vs finite differences (rows, chains, penalised), inactive row, inputs, loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import random_q
+from tests.tasks.helpers import descend, fd_jacobian_error
+from wbc.analysis.manipulability import singular_value_product
+from wbc.errors import InputError
+from wbc.robot import Chain
+from wbc.tasks.manipulability import ManipulabilityTask
+
+
+@pytest.mark.parametrize(("chain", "rows"), [(Chain.HIP_ARM, "full"), (Chain.ARM, "full"),
+                                             (Chain.HIP_ARM, "translation")])
+@pytest.mark.parametrize("penalised", [False, True])
+def test_jacobian_matches_finite_differences(robot, chain, rows, penalised):
+    rng = np.random.default_rng(60)
+    task = ManipulabilityTask(robot, target=1e3, side="right", chain=chain, rows=rows, kappa_rot=0.15)
+    worst = 0.0
+    for _ in range(4):
+        task.set_joint_weights(rng.uniform(1.0, 5.0, robot.nv) if penalised else None)
+        worst = max(worst, fd_jacobian_error(task, robot, random_q(robot, rng)))
+    assert worst < 1e-6
+
+
+def test_error_is_log_ratio_and_row_is_inactive_above_target(robot):
+    robot.update(random_q(robot, np.random.default_rng(61)))
+    task = ManipulabilityTask(robot, target=1.0, rows="translation")
+    w = singular_value_product(robot.hand_jacobian("left")[:3])
+    assert task.manipulability(robot) == pytest.approx(w)
+    assert task.compute_error(robot)[0] == pytest.approx(-np.log(w))
+    task.set_target(0.5 * w)
+    assert task.compute_error(robot)[0] == 0.0 and not task.compute_jacobian(robot).any()
+
+
+def test_closed_loop_raises_manipulability(robot):
+    rng = np.random.default_rng(62)
+    task = ManipulabilityTask(robot, target=1.0, gain=0.2, lm_damping=1e-2)
+    for _ in range(3):
+        q = random_q(robot, rng)
+        robot.update(q)
+        w_start = task.manipulability(robot)
+        task.set_target(1.5 * w_start)
+        before, after = descend(task, robot, q, steps=30, damping=1e-3)
+        assert after < 0.2 * before and task.manipulability(robot) > 1.4 * w_start
+
+
+def test_bad_inputs_name_the_field(robot):
+    with pytest.raises(InputError, match="target"):
+        ManipulabilityTask(robot, target=np.nan)
+    with pytest.raises(InputError, match="target"):
+        ManipulabilityTask(robot, target=-1.0)
+    with pytest.raises(InputError, match="rows"):
+        ManipulabilityTask(robot, target=1.0, rows="rotation")
+    with pytest.raises(InputError, match="kappa_rot"):
+        ManipulabilityTask(robot, target=1.0, kappa_rot=0.0)
+    with pytest.raises(InputError, match="weight"):
+        ManipulabilityTask(robot, target=1.0, weight=-2.0)
+    with pytest.raises(InputError, match="joint_weights"):
+        ManipulabilityTask(robot, target=1.0).set_joint_weights(np.ones(3))
