@@ -1,5 +1,9 @@
 """Constraints of the differential-IK QP, one class per file (see ``wbc.constraints.base``)."""
 
 from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.constraints.joint_limits import JointLimitConstraint
+from wbc.constraints.nonholonomic import NonHolonomicBase
+from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 
-__all__ = ["Bounds", "Constraint", "Rows"]
+__all__ = ["AccelerationLimit", "Bounds", "Constraint", "JointLimitConstraint", "NonHolonomicBase", "Rows",
+           "VelocityLimit"]

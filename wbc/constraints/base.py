@@ -22,10 +22,18 @@ from wbc.robot import RobotModel
 
 @dataclass
 class Bounds:
-    """lb ≤ Δq ≤ ub, both (nv,)."""
+    """lb ≤ Δq ≤ ub, both (nv,).
+
+    ``priority``: boxes are intersected in ascending priority; a box disjoint from the intersection so far
+    is replaced by its nearest point in it, so lower priorities win and the box is never empty (a start
+    outside the position limits recovers at the velocity limit). ``relaxable``: dropped by the controller's
+    fallback solve when the full QP is infeasible (the acceleration box: Ruckig still limits acceleration).
+    """
 
     lower: np.ndarray
     upper: np.ndarray
+    priority: int = 0
+    relaxable: bool = False
 
 
 @dataclass
@@ -54,3 +62,9 @@ class Constraint:
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         return None
+
+    def observe(self, step: np.ndarray) -> None:
+        """Called after every tick with the displacement actually commanded, command velocity × dt (nv,)."""
+
+    def reset(self) -> None:
+        """Forget the history kept by ``observe`` (a new run)."""

@@ -1,0 +1,420 @@
+"""One control tick: tasks + constraints → QP → Ruckig → Command (architecture.md, method.md 3, 5, 10).
+
+``Controller(robot, tasks, constraints, dt, solver=...)``; ``tick(state) -> Command``. Per tick:
+
+1. ``robot.update(state.q)``: one kinematics pass shared by every task and constraint;
+2. ``QP.build`` + ``QP.solve``: the step Δq (nv,) minimising the task terms plus ε‖Δq‖²_W (W: Chan–Dubey
+   joint-limit weights × obstacle weights, method.md 3, 5) under the constraints' bounds and rows;
+3. Ruckig (``Smoother.follow``) from the previous command state toward the target velocity Δq/dt (passed
+   through, so a moving target gives no stop-and-go), with per-DoF velocity, acceleration and jerk limits
+   from robot.toml; its output is the command. The QP's acceleration and jerk boxes keep Δq a motion Ruckig
+   can follow, and its brakeable position bound includes the jerk-limited stopping distance.
+
+The base goes through Ruckig as two DoFs, its forward path length s and its yaw ψ, so the command is
+non-holonomic by construction: dq_base = [v cos ψ, v sin ψ, ω] and wheel speeds follow from (v, ω).
+
+Failure handling: any exception inside the tick (an ``InputError`` from a NaN target, a solver failure or
+infeasibility, a Ruckig error) is caught. An infeasible QP is first solved again without the acceleration
+box (Ruckig still limits the command's acceleration); if that fails too the command brakes: Ruckig's
+jerk-limited stop from the current command state. Every such tick is flagged in ``diagnostics`` and counted.
+Last guard: a joint command is never moved beyond a position limit it is inside of (it is held at the limit).
+
+Configuration is data: ``ControllerConfig`` (and nested configs) load from a dict or TOML, errors name the
+field. ``reset()`` returns the controller to its just-built state, so runs are repeatable and cheap.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wbc.analysis.extended import conventional_and_proposed
+from wbc.analysis.similarity import major_axis, similarity_index
+from wbc.base_kinematics import wheel_speeds
+from wbc.constraints.base import Constraint
+from wbc.constraints.joint_limits import JointLimitConstraint
+from wbc.constraints.nonholonomic import NonHolonomicBase
+from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
+from wbc.errors import ConfigError, WbcError
+from wbc.qp import QP, SOLVERS
+from wbc.robot import Chain, RobotModel
+from wbc.smoothing import Smoother
+from wbc.state import Command, RobotState
+from wbc.tasks.base import Task
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class SolveError(WbcError, RuntimeError):
+    """The QP had no acceptable solution this tick (status text in the message)."""
+
+
+def _check(ok: bool, field_name: str, value: object, expected: str) -> None:
+    if not ok:
+        raise ConfigError(f"{field_name} = {value!r}: expected {expected}")
+
+
+@dataclass
+class JointLimitConfig:
+    """``JointLimitConstraint`` parameters: margin (rad), braking fraction of a_max, Chan–Dubey weighting."""
+
+    margin: float = 0.01
+    braking: float = 0.5
+    weighting: bool = True
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.margin) and self.margin >= 0, "margin", self.margin, "a number >= 0")
+        _check(np.isfinite(self.braking) and 0 < self.braking <= 1, "braking", self.braking, "a number in (0, 1]")
+
+
+@dataclass
+class ObstacleConfig:
+    """``ObstacleConstraint`` parameters (method.md 10): d_i, d_s in m, gain ξ in m/s."""
+
+    influence_distance: float = 0.10
+    stop_distance: float = 0.02
+    gain: float = 0.5
+    self_collision: bool = True
+    weighting: bool = True
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.stop_distance) and 0 <= self.stop_distance < self.influence_distance,
+               "stop_distance", self.stop_distance, f"a number in [0, influence_distance = {self.influence_distance})")
+        _check(np.isfinite(self.gain) and self.gain > 0, "gain", self.gain, "a positive speed (m/s)")
+
+
+@dataclass
+class ControllerConfig:
+    """Every controller parameter, as data.
+
+    dt: control period (s). solver: one of ``wbc.qp.SOLVERS``. regularization: ε of ε‖Δq‖²_W.
+    metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
+    velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.
+    wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
+    infeasible QP without the acceleration box before braking. diagnostics_every: compute the expensive
+    diagnostics (extended manipulability, 64 SVDs per hand; similarity index) every N ticks, 0 = never.
+    chain: the hand chain of the manipulability diagnostics (method.md 11.1).
+    """
+
+    dt: float = 0.01
+    solver: str = "daqp"
+    regularization: float = 1e-3
+    metric_cap: float = 1e4
+    tolerance: float = 1e-6
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 1.0
+    wheel_limits: bool = True
+    relax_on_infeasible: bool = True
+    diagnostics_every: int = 10
+    chain: str = "hip_arm"
+    joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.dt) and self.dt > 0, "dt", self.dt, "a positive period in seconds")
+        _check(self.solver in SOLVERS, "solver", self.solver, f"one of {list(SOLVERS)}")
+        _check(np.isfinite(self.regularization) and self.regularization > 0, "regularization",
+               self.regularization, "a positive number")
+        _check(np.isfinite(self.metric_cap) and self.metric_cap >= 1, "metric_cap", self.metric_cap, "a number >= 1")
+        _check(np.isfinite(self.tolerance) and self.tolerance > 0, "tolerance", self.tolerance, "a positive number")
+        for name in ("velocity_scale", "acceleration_scale"):
+            value = getattr(self, name)
+            _check(np.isfinite(value) and 0 < value <= 1, name, value, "a number in (0, 1]")
+        _check(self.diagnostics_every >= 0, "diagnostics_every", self.diagnostics_every, "an integer >= 0")
+        _check(self.chain in {c.value for c in Chain}, "chain", self.chain, f"one of {[c.value for c in Chain]}")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "controller") -> ControllerConfig:
+        """Build from a (nested) mapping; unknown or mistyped fields raise ``ConfigError`` naming them."""
+        return _from_mapping(cls, data, source)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ControllerConfig:
+        """Load a TOML file whose top level holds the fields (nested tables for joint_limits, obstacles)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        return cls.from_dict(data, str(path))
+
+
+def _from_mapping(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where} = {data!r}: expected a table")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown} (fields: {sorted(known)})")
+    kwargs = {}
+    for name, value in data.items():
+        kind, path = hints[name], f"{where}.{name}"
+        if is_dataclass(kind):
+            kwargs[name] = _from_mapping(kind, value, path)
+            continue
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = {bool: isinstance(value, bool), int: number and float(value).is_integer(), float: number,
+              str: isinstance(value, str)}[kind]
+        if not ok:
+            raise ConfigError(f"{path} = {value!r}: expected a {kind.__name__}")
+        kwargs[name] = kind(value)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.{exc}") from None
+
+
+def standard_constraints(robot: RobotModel, config: ControllerConfig | None = None,
+                         scene: Any = None) -> list[Constraint]:
+    """The constraint set of issue 4: velocity, acceleration and joint limits, the non-holonomic base and,
+    given a ``wbc.obstacles.Scene``, the obstacle and self-collision damper."""
+    config = config or ControllerConfig()
+    jl = config.joint_limits
+    out: list[Constraint] = [
+        VelocityLimit(robot, config.velocity_scale),
+        AccelerationLimit(robot, config.acceleration_scale),
+        JointLimitConstraint(robot, jl.margin, jl.braking, jl.weighting),
+    ]
+    if "base" in robot.group_indices:
+        out.append(NonHolonomicBase(robot, config.wheel_limits))
+    if scene is not None:
+        from wbc.constraints.obstacles import ObstacleConstraint
+
+        ob = config.obstacles
+        out.append(ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain,
+                                      ob.self_collision, ob.weighting))
+    return out
+
+
+class Controller:
+    """The whole-body controller (module docstring).
+
+    Args:
+        robot: the model. tasks, constraints: lists, mutable between ticks (``controller.tasks`` etc.);
+            tasks' targets and weights may change between ticks too.
+        dt, solver: override the config's values when given. config: ``ControllerConfig``.
+
+    Counters: ``ticks``, ``failures`` (braking ticks), ``relaxed`` (ticks solved without the acceleration
+    box), ``held`` (joint commands held at a position limit by the last guard).
+    """
+
+    def __init__(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint],
+                 dt: float | None = None, solver: str | None = None, config: ControllerConfig | None = None) -> None:
+        config = config or ControllerConfig()
+        overrides = {k: v for k, v in (("dt", dt), ("solver", solver)) if v is not None}
+        self.config = replace(config, **overrides) if overrides else config
+        self.robot = robot
+        self.tasks = list(tasks)
+        self.constraints = list(constraints)
+        self.dt = self.config.dt
+        nv = robot.nv
+        base = robot.group_indices.get("base")
+        self._base = base if base is not None and base.size == 3 else None
+        self._joints = np.setdiff1d(np.arange(nv), self._base) if self._base is not None else np.arange(nv)
+        lim = robot.limits
+        self._q_min, self._q_max = lim.q_min[self._joints], lim.q_max[self._joints]
+        if self._base is not None:
+            # Smoother DoFs: [forward path s, yaw ψ, joints]. Forward limits from base_x and the wheels.
+            g = robot.description.base
+            bx, _, byaw = self._base
+            v_fwd = min(lim.velocity[bx], g.wheel_radius * g.max_wheel_speed)
+            v_yaw = min(lim.velocity[byaw], 2 * g.wheel_radius * g.max_wheel_speed / g.track_width)
+            v = np.r_[v_fwd, v_yaw, lim.velocity[self._joints]]
+            a = np.r_[lim.acceleration[bx], lim.acceleration[byaw], lim.acceleration[self._joints]]
+            j = np.r_[lim.jerk[bx], lim.jerk[byaw], lim.jerk[self._joints]]
+        else:
+            v, a, j = lim.velocity, lim.acceleration, lim.jerk
+        self._offset = 2 if self._base is not None else 0
+        self.smoother = Smoother(self.dt, v, a, j)
+        self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
+                     self.config.tolerance)
+        self.reset()
+
+    # -- run control -------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the run: smoother state, constraint histories, counters, solver workspace."""
+        self._started = False
+        self._path = 0.0
+        self.ticks = self.failures = self.relaxed = self.held = 0
+        self.qp = QP(self.robot.nv, self.config.solver, self.config.regularization, self.config.metric_cap,
+                     self.config.tolerance)
+        for con in self.constraints:
+            con.reset()
+
+    def _start(self, q: np.ndarray, dq: np.ndarray) -> None:
+        z, v = self._to_smoother(q, dq)
+        self.smoother.reset(z, v)
+        self._started = True
+        for con in self.constraints:  # the start velocity anchors the acceleration and jerk boxes
+            con.observe(dq * self.dt)
+
+    def _to_smoother(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._base is None:
+            return q.copy(), dq.copy()
+        bx, by, byaw = self._base
+        yaw = q[byaw]
+        forward = np.cos(yaw) * dq[bx] + np.sin(yaw) * dq[by]
+        return (np.r_[self._path, yaw, q[self._joints]], np.r_[forward, dq[byaw], dq[self._joints]])
+
+    # -- the tick ----------------------------------------------------------------------------------
+
+    def tick(self, state: RobotState) -> Command:
+        """One control step from ``state`` (q, dq measured at ``state.t``); never raises."""
+        start = time.perf_counter()
+        self.ticks += 1
+        diagnostics: dict[str, Any] = {"flags": []}
+        q = None
+        try:
+            q = self.robot.check_q(state.q, "state.q")
+            if not self._started:
+                dq = np.asarray(state.dq, dtype=float)
+                self._start(q, dq if dq.shape == q.shape and np.all(np.isfinite(dq)) else np.zeros_like(q))
+            self.robot.update(q)
+            result = self._solve(diagnostics)
+            command = self._command(q, result.x, state.t, braking=False)
+            diagnostics["active_constraints"] = self.qp.active(result.x, self.robot.joint_names)
+            self._diagnose(diagnostics, q)
+        except Exception as exc:  # a tick must always return a command: brake and report
+            self.failures += 1
+            diagnostics["flags"].append("braking")
+            diagnostics["error"] = f"{type(exc).__name__}: {exc}"
+            command = self._brake(q, state)
+        diagnostics.update(ok=not command.braking, ticks=self.ticks, failures=self.failures, relaxed=self.relaxed,
+                           held=self.held, tick_time_us=1e6 * (time.perf_counter() - start))
+        command.diagnostics = diagnostics
+        return command
+
+    def _solve(self, diagnostics: dict[str, Any]):
+        qp = self.qp
+        qp.build(self.robot, self.tasks, self.constraints, self.dt)
+        result = qp.solve()
+        solve_time = result.solve_time
+        if not result.ok and self.config.relax_on_infeasible:
+            self.relaxed += 1
+            diagnostics["flags"].append("relaxed")
+            qp.build(self.robot, self.tasks, self.constraints, self.dt, relax=True)
+            result = qp.solve()
+            solve_time += result.solve_time
+        diagnostics.update(qp_status=result.status, solve_time_us=1e6 * solve_time, violation=result.violation)
+        if not result.ok:
+            raise SolveError(result.status)
+        return result
+
+    def _command(self, q: np.ndarray, step: np.ndarray, t: float, braking: bool) -> Command:
+        """Smooth the step (or brake if ``braking``) and build the command; tells the constraints."""
+        sm = self.smoother
+        yaw_before = sm.position[1] if self._base is not None else 0.0
+        if braking:
+            sm.brake()
+        else:
+            sm.follow(self._to_smoother(q, step / self.dt)[1])
+        self._guard(q)
+        nv = self.robot.nv
+        q_cmd, dq_cmd = np.empty(nv), np.empty(nv)
+        q_cmd[self._joints] = sm.position[self._offset:]
+        dq_cmd[self._joints] = sm.velocity[self._offset:]
+        wheels = np.zeros(2)
+        if self._base is not None:
+            bx, by, byaw = self._base
+            ds = sm.position[0] - self._path
+            self._path = sm.position[0]
+            yaw, mid = sm.position[1], 0.5 * (yaw_before + sm.position[1])
+            q_cmd[bx] = q[bx] + ds * np.cos(mid)
+            q_cmd[by] = q[by] + ds * np.sin(mid)
+            q_cmd[byaw] = yaw
+            forward, yaw_rate = sm.velocity[0], sm.velocity[1]
+            dq_cmd[bx], dq_cmd[by], dq_cmd[byaw] = forward * np.cos(yaw), forward * np.sin(yaw), yaw_rate
+            wheels = wheel_speeds(forward, yaw_rate, self.robot.description.base)
+        step_cmd = dq_cmd * self.dt
+        for con in self.constraints:
+            con.observe(step_cmd)
+        return Command(t=t + self.dt, q=q_cmd, dq=dq_cmd, wheel_speeds=wheels, braking=braking)
+
+    def _guard(self, q: np.ndarray) -> None:
+        """Hold a joint at a position limit rather than let the command cross it (a limit the measured q is
+        already beyond may not be approached further)."""
+        z = self.smoother.position[self._offset:]
+        qj = q[self._joints]
+        lo, hi = np.minimum(self._q_min, qj), np.maximum(self._q_max, qj)
+        out = np.flatnonzero((z < lo) | (z > hi))
+        if out.size:
+            self.held += out.size
+            self.smoother.hold(out + self._offset, np.clip(z[out], lo[out], hi[out]))
+
+    def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
+        if q is None:  # the state itself is unusable: continue from the last command (or the model's q)
+            q = self._last_q() if self._started else self.robot.q.copy()
+        if not self._started:
+            self._start(q, np.zeros_like(q))
+        try:
+            return self._command(q, np.zeros(self.robot.nv), _finite_time(state.t), braking=True)
+        except Exception:  # Ruckig itself failed: hold the last command at rest
+            self.smoother.reset(self.smoother.position)
+            return Command(t=_finite_time(state.t) + self.dt, q=self._last_q(), dq=np.zeros(self.robot.nv),
+                           braking=True)
+
+    def _last_q(self) -> np.ndarray:
+        """The configuration the smoother is at, with the base pose of the model."""
+        q = self.robot.q.copy()
+        q[self._joints] = self.smoother.position[self._offset:]
+        return q
+
+    # -- diagnostics -------------------------------------------------------------------------------
+
+    def _diagnose(self, out: dict[str, Any], q: np.ndarray) -> None:
+        robot = self.robot
+        out["task_errors"] = {t.name: float(np.linalg.norm(t.compute_error(robot))) for t in self.tasks}
+        every = self.config.diagnostics_every
+        if every == 0 or (self.ticks - 1) % every:
+            return
+        lim = robot.limits
+        scene_rows = self._obstacle_distances()
+        manip: dict[str, Any] = {}
+        for side in ("left", "right"):
+            idx = robot.chain_indices(side, self.config.chain)
+            J = robot.hand_jacobian(side, self.config.chain)
+            d, dJ = (None, None) if scene_rows is None else (scene_rows[0], scene_rows[1][:, idx])
+            m = conventional_and_proposed(J, q[idx], lim.q_min[idx], lim.q_max[idx], d, dJ)
+            manip[side] = {"conventional": m["conventional"]["manipulability"],
+                           "extended": m["proposed"]["manipulability"],
+                           "conventional_translational": m["conventional_translational"]["manipulability"],
+                           "extended_translational": m["proposed_translational"]["manipulability"]}
+        out["manipulability"] = manip
+        similarity = {}
+        for task in self.tasks:
+            direction = getattr(task, "direction", None)
+            side = getattr(task, "side", None)
+            if direction is None or side not in ("left", "right"):
+                continue
+            axis = major_axis(robot.jacobian(robot.hand_frame(side))[:3], direction)
+            similarity[task.name] = {"S": similarity_index(direction, axis.direction),
+                                     "anisotropy": axis.anisotropy, "tie": axis.tie}
+        if similarity:
+            out["similarity"] = similarity
+
+    def _obstacle_distances(self) -> tuple[np.ndarray, np.ndarray] | None:
+        for con in self.constraints:
+            if hasattr(con, "distances") and hasattr(con, "pairs"):
+                query = con.distances(self.robot)
+                active = np.intersect1d(query.active, con.pairs)
+                out = (query.distance[active].copy(), query.jacobian[active].copy())
+                return out
+        return None
+
+
+def _finite_time(t: float) -> float:
+    return float(t) if np.isfinite(t) else 0.0

@@ -1,0 +1,307 @@
+"""The differential-IK QP: assembly from tasks and constraints, and solver adapters (method.md 3, 10).
+
+Variable Δq (nv,), the joint displacement over one period dt (s). The problem is
+
+    min ½ Δqᵀ (Σ_tasks H_t + ε·W) Δq + (Σ_tasks c_t)ᵀ Δq
+    s.t. lb ≤ Δq ≤ ub,   G Δq ≤ h,   A Δq = b,
+
+where ε‖Δq‖²_W is the weighted least-norm regulariser of method.md 3 (P eq 9), W = diag(∏ metrics of the
+constraints: Chan–Dubey joint-limit weights times obstacle weights, method.md 3 and 5), capped so H stays
+well conditioned. Bounds are the solver's simple bounds, never rows (pitfalls.md: half of daqp's time).
+
+Solvers (``SOLVERS``), each through its own API with a reused workspace and preallocated arrays:
+- ``daqp``: dual active set, exact; the default and the reference of the tests.
+- ``osqp``: ADMM with a fixed sparsity pattern (rows padded to a capacity) updated in place; default
+  tolerance 1e-3 misses the step by its own size (pitfalls.md, pink#163), so eps_abs = 1e-9, eps_rel = 0,
+  polishing on.
+- ``proxqp``: proxsuite dense ProxQP with box constraints, eps_abs = 1e-9.
+Every solution is checked: the box is enforced exactly by clipping and any row violated by more than
+``tolerance`` (1e-6) makes the solve a failure, so a hard constraint is never broken by more than that.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+
+from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.errors import ConfigError
+from wbc.robot import RobotModel
+from wbc.tasks.base import Task
+
+SOLVERS = ("daqp", "osqp", "proxqp")
+INF = 1e20  # what the solvers read as "unbounded"
+
+
+@dataclass
+class QPResult:
+    """Outcome of one solve: ``x`` (nv,) (zeros when not ``ok``), solver ``status`` text, largest
+    constraint ``violation`` of the returned x (bounds and rows), ``solve_time`` in seconds."""
+
+    x: np.ndarray
+    ok: bool
+    status: str
+    violation: float
+    solve_time: float
+
+
+class _Backend:
+    """Solves ½xᵀHx + cᵀx s.t. lb ≤ x ≤ ub, l ≤ C x ≤ u (equalities have l = u)."""
+
+    def __init__(self, nv: int) -> None:
+        self.nv = nv
+
+    def solve(self, H: np.ndarray, c: np.ndarray, lb: np.ndarray, ub: np.ndarray, C: np.ndarray,
+              lo: np.ndarray, up: np.ndarray, n_eq: int) -> tuple[np.ndarray | None, str]:
+        raise NotImplementedError
+
+
+class _Daqp(_Backend):
+    """daqp.solve with bounds as the first nv entries of the bound vectors; equality rows by ``sense`` 5."""
+
+    def __init__(self, nv: int) -> None:
+        super().__init__(nv)
+        self._up = np.empty(0)
+        self._lo = np.empty(0)
+        self._sense = np.empty(0, dtype=np.int32)
+
+    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
+        m = C.shape[0]
+        k = self.nv + m
+        if self._up.size < k:
+            self._up, self._lo = np.empty(k), np.empty(k)
+            self._sense = np.zeros(k, dtype=np.int32)
+        bu, bl, sense = self._up[:k], self._lo[:k], self._sense[:k]
+        bu[: self.nv], bl[: self.nv] = ub, lb
+        bu[self.nv:], bl[self.nv:] = up, lo
+        sense[:] = 0
+        sense[k - n_eq:] = 5  # equalities are the last rows
+        x, _, flag, _ = daqp.solve(H, c, C, bu, bl, sense)
+        return (np.asarray(x) if flag == 1 else None), f"daqp exitflag {flag}"
+
+
+class _Osqp(_Backend):
+    """OSQP with a dense, fixed sparsity pattern: constraints [I; C padded to ``capacity`` rows]."""
+
+    def __init__(self, nv: int, capacity: int = 32) -> None:
+        super().__init__(nv)
+        self._solver = None
+        self._capacity = 0
+        rows, cols = np.triu_indices(nv)
+        order = np.lexsort((rows, cols))  # column-major order of the upper triangle = P's csc data order
+        self._triu = (rows[order], cols[order])
+        self._ensure(capacity)
+
+    def _ensure(self, rows: int) -> None:
+        if rows <= self._capacity and self._solver is not None:
+            return
+        import osqp
+        from scipy import sparse
+
+        self._capacity = max(rows, 2 * self._capacity, 8)
+        n, cap = self.nv, self._capacity
+        self._P = sparse.csc_matrix(np.triu(np.ones((n, n))))
+        self._A_dense = np.zeros((n + cap, n))
+        self._A_dense[:n] = np.eye(n)
+        A = sparse.csc_matrix(np.ones((n + cap, n)))
+        self._l, self._u = np.full(n + cap, -INF), np.full(n + cap, INF)
+        self._solver = osqp.OSQP()
+        self._solver.setup(self._P, np.zeros(n), A, self._l, self._u, verbose=False, eps_abs=1e-9, eps_rel=0.0,
+                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, max_iter=20000,
+                           warm_starting=True, adaptive_rho=True)
+        self._status_ok = osqp.SolverStatus.OSQP_SOLVED
+
+    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
+        m = C.shape[0]
+        self._ensure(m)
+        n = self.nv
+        A = self._A_dense
+        A[n:n + m] = C
+        A[n + m:] = 0.0
+        self._l[:n], self._u[:n] = lb, ub
+        self._l[n:n + m], self._u[n:n + m] = lo, up
+        self._l[n + m:], self._u[n + m:] = -INF, INF
+        # csc data of a full pattern is column-major; P keeps the upper triangle column by column.
+        self._solver.update(Px=H[self._triu], Ax=A.ravel(order="F"), q=c, l=self._l, u=self._u)
+        res = self._solver.solve()
+        ok = res.info.status_val == self._status_ok
+        return (np.array(res.x) if ok else None), f"osqp {res.info.status}"
+
+
+class _Proxqp(_Backend):
+    """proxsuite dense ProxQP with box constraints; rows padded to a capacity, equalities as l = u."""
+
+    def __init__(self, nv: int, capacity: int = 32) -> None:
+        super().__init__(nv)
+        self._qp = None
+        self._capacity = capacity
+
+    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
+        import proxsuite
+
+        m = C.shape[0]
+        n = self.nv
+        if self._qp is None or m > self._capacity:
+            self._capacity = max(m, self._capacity)
+            self._qp = proxsuite.proxqp.dense.QP(n, 0, self._capacity, True)
+            s = self._qp.settings
+            s.eps_abs, s.eps_rel, s.max_iter, s.verbose = 1e-9, 0.0, 10000, False
+            s.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            self._C = np.zeros((self._capacity, n))
+            self._l, self._u = np.full(self._capacity, -INF), np.full(self._capacity, INF)
+            self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+            self._initialised = False
+        self._C[:m] = C
+        self._C[m:] = 0.0
+        self._l[:m], self._u[:m] = lo, up
+        self._l[m:], self._u[m:] = -INF, INF
+        args = dict(H=H, g=c, A=None, b=None, C=self._C, l=self._l, u=self._u, l_box=lb, u_box=ub)
+        if self._initialised:
+            self._qp.update(**args)
+        else:
+            self._qp.init(**args)
+            self._initialised = True
+        self._qp.solve()
+        ok = self._qp.results.info.status == self._solved
+        return (np.array(self._qp.results.x) if ok else None), f"proxqp {self._qp.results.info.status.name}"
+
+
+def make_backend(name: str, nv: int) -> _Backend:
+    if name not in SOLVERS:
+        raise ConfigError(f"solver = {name!r}: expected one of {list(SOLVERS)}")
+    return {"daqp": _Daqp, "osqp": _Osqp, "proxqp": _Proxqp}[name](nv)
+
+
+def merge_bounds(bounds: Sequence[Bounds], nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Intersect boxes in ascending ``priority``; a disjoint box collapses to the nearest point of the
+    intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty."""
+    lo, hi = np.full(nv, -np.inf), np.full(nv, np.inf)
+    for b in sorted(bounds, key=lambda b: b.priority):
+        new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
+        empty = new_lo > new_hi
+        if empty.any():
+            nearest = np.where(b.lower > hi, hi, lo)
+            new_lo = np.where(empty, nearest, new_lo)
+            new_hi = np.where(empty, nearest, new_hi)
+        lo, hi = new_lo, new_hi
+    return lo, hi
+
+
+class QP:
+    """Builds the differential-IK QP from tasks and constraints and solves it (module docstring).
+
+    Args:
+        nv: number of variables. solver: one of ``SOLVERS``.
+        regularization: ε of ε‖Δq‖²_W (cost per rad² of step); keeps H positive definite.
+        metric_cap: upper cap of each W entry, so a joint at its limit cannot make H ill-conditioned.
+        tolerance: largest accepted violation of a row by the returned solution (units of Δq).
+    """
+
+    def __init__(self, nv: int, solver: str = "daqp", regularization: float = 1e-3, metric_cap: float = 1e4,
+                 tolerance: float = 1e-6) -> None:
+        if not (np.isfinite(regularization) and regularization > 0):
+            raise ConfigError(f"regularization = {regularization!r}: expected a positive number")
+        if not (np.isfinite(metric_cap) and metric_cap >= 1):
+            raise ConfigError(f"metric_cap = {metric_cap!r}: expected a number >= 1")
+        self.nv = nv
+        self.solver = solver
+        self._backend = make_backend(solver, nv)
+        self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
+        self.H = np.zeros((nv, nv))
+        self.c = np.zeros(nv)
+        self.metric = np.ones(nv)
+        self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        self.G, self.h = np.zeros((0, nv)), np.zeros(0)
+        self.A, self.b = np.zeros((0, nv)), np.zeros(0)
+        self.labels: tuple[str, ...] = ()
+        self.eq_labels: tuple[str, ...] = ()
+        self._diag = np.diag_indices(nv)
+
+    def build(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint], dt: float,
+              relax: bool = False) -> None:
+        """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
+
+        ``relax`` drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0):
+        the fallback when the full problem is infeasible.
+        """
+        H, c = self.H, self.c
+        H.fill(0.0)
+        c.fill(0.0)
+        for task in tasks:
+            objective = task.compute_qp_objective(robot)
+            H += objective.H
+            c += objective.c
+        self.metric.fill(1.0)
+        bounds: list[Bounds] = []
+        ineq: list[Rows] = []
+        eq: list[Rows] = []
+        for con in constraints:
+            w = con.compute_metric(robot, dt)
+            if w is not None:
+                self.metric *= w
+            b = con.compute_bounds(robot, dt)
+            if b is not None and not (relax and b.relaxable):
+                bounds.append(b)
+            rows = con.compute_qp_inequalities(robot, dt)
+            if rows is not None and rows.vector.size:
+                ineq.append(rows)
+            rows = con.compute_qp_equalities(robot, dt)
+            if rows is not None and rows.vector.size:
+                eq.append(rows)
+        np.minimum(self.metric, self.metric_cap, out=self.metric)
+        H[self._diag] += self.regularization * self.metric
+        self.lb, self.ub = merge_bounds(bounds, self.nv)
+        self.G, self.h, self.labels = self._stack(ineq)
+        if relax:
+            np.maximum(self.h, 0.0, out=self.h)
+        self.A, self.b, self.eq_labels = self._stack(eq)
+
+    def _stack(self, rows: list[Rows]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        if not rows:
+            return np.zeros((0, self.nv)), np.zeros(0), ()
+        labels: tuple[str, ...] = ()
+        for r in rows:
+            labels += tuple(r.labels) if len(r.labels) == r.vector.size else (f"row{i}" for i in range(r.vector.size))
+        return np.vstack([r.matrix for r in rows]), np.concatenate([r.vector for r in rows]), labels
+
+    def solve(self) -> QPResult:
+        """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
+        start = time.perf_counter()
+        m_in, m_eq = self.h.size, self.b.size
+        C = np.vstack((self.G, self.A)) if m_eq else self.G
+        lo = np.concatenate((np.full(m_in, -INF), self.b))
+        up = np.concatenate((self.h, self.b))
+        lb, ub = np.maximum(self.lb, -INF), np.minimum(self.ub, INF)
+        try:
+            x, status = self._backend.solve(self.H, self.c, lb, ub, C, lo, up, m_eq)
+        except (ValueError, RuntimeError, ArithmeticError) as exc:
+            x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
+        elapsed = time.perf_counter() - start
+        if x is None or x.shape != (self.nv,) or not np.all(np.isfinite(x)):
+            return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
+        np.clip(x, self.lb, self.ub, out=x)  # exact on the box; iterative solvers may sit 1e-9 outside
+        violation = self.violation(x)
+        if violation > self.tolerance:
+            return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)
+        return QPResult(x, True, status, violation, elapsed)
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
+        v = max(0.0, float(np.max(self.lb - x)), float(np.max(x - self.ub)))
+        if self.h.size:
+            v = max(v, float(np.max(self.G @ x - self.h)))
+        if self.b.size:
+            v = max(v, float(np.max(np.abs(self.A @ x - self.b))))
+        return v
+
+    def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
+        """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""
+        out = [f"{joint_names[i]}:lower" for i in np.flatnonzero(x - self.lb <= tol)]
+        out += [f"{joint_names[i]}:upper" for i in np.flatnonzero(self.ub - x <= tol)]
+        if self.h.size:
+            out += [self.labels[i] for i in np.flatnonzero(self.G @ x - self.h >= -tol)]
+        return out
