@@ -73,7 +73,8 @@ def test_completed_run_logs_every_tick_and_tracks(robot, tmp_path):
     last = log.ticks[-1]
     q, q_cmd = np.array(last["state"]["q"]), np.array(last["command"]["q"])
     joints = backend.joint_index
-    assert np.max(np.abs(q[joints] - q_cmd[joints])) < 0.05  # position servos track the moving target
+    # The target moves at up to 3.8 rad/s: 0.08 rad is a lag of ~20 ms (one tick plus the servo response).
+    assert np.max(np.abs(q[joints] - q_cmd[joints])) < 0.08
     assert last["state"]["q"][0] > 0.0  # the wheels drove the base forward
     assert set(last["timing"]) == {"latency", "jitter", "missed"}
 

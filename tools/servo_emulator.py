@@ -11,9 +11,9 @@ Servos move by one of two plants:
 * ``"mujoco"``: the MuJoCo simulation of the robot (``MujocoBackend``) driven by the goal ticks;
 * ``"first_order"``: each joint approaches its goal with time constant ``tau`` and each wheel its goal speed.
 
-Time: with ``lockstep=dt`` every sync read of present position advances the plant by ``dt`` (except the
-first), so a loop running as fast as possible sees exactly the plant a simulated loop sees; without it the
-plant follows the wall clock.
+Time: with ``lockstep=dt`` a sync read of present position that follows a sync write of goals advances the
+plant by ``dt`` (the control period that write started), so a loop running as fast as possible sees
+exactly the plant a simulated loop sees; without it the plant follows the wall clock.
 
 Faults (``Faults``): dropped replies, corrupted CRC, delayed replies (each with a probability per reply,
 seeded), a servo reporting an overload (``inject_overload``) and the port disappearing (``vanish``).
@@ -289,7 +289,7 @@ class ServoEmulator:
         self.faults = faults or Faults()
         self._random = random.Random(self.faults.seed)
         self.counts = {"packets": 0, "bad_crc_in": 0, "dropped": 0, "corrupted": 0, "delayed": 0}
-        self._position_reads = 0
+        self._commanded = False  # a goal sync write arrived since the last position read
         self._clock = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -423,6 +423,7 @@ class ServoEmulator:
             servo = self.servos.get(params[i])
             if servo is not None:
                 self._write(servo, address, params[i + 1: i + 1 + size])
+        self._commanded |= address in (GOAL_POSITION, GOAL_VELOCITY)
 
     def _write(self, servo: Servo, address: int, data: bytes) -> int:
         torque_on = servo.table[TORQUE_ENABLE]
@@ -455,13 +456,13 @@ class ServoEmulator:
         self.plant.command(goal, wheel_goal)
 
     def _tick(self) -> None:
-        """Advance the plant for one position read (lock-step) or to the wall clock, then refresh tables."""
+        """Advance the plant for a position read (lock-step) or to the wall clock, then refresh the tables."""
         if self.lockstep is not None:
-            dt = self.lockstep if self._position_reads else 0.0
+            dt = self.lockstep if self._commanded else 0.0
         else:
             now = time.monotonic()
             dt, self._clock = now - self._clock, now
-        self._position_reads += 1
+        self._commanded = False
         if dt > 0:
             self.plant.advance(dt)
         self._refresh()

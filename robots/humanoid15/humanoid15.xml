@@ -18,11 +18,12 @@
   <default>
     <joint damping="0.5" armature="0.01"/>
     <geom contype="2" conaffinity="1" rgba="0.75 0.77 0.8 1"/>
-    <!-- Stiff position servos (high-gain Dynamixel-like): gravity sag kp^-1 * torque stays below ~0.01 rad;
-         kv near critical damping of each joint's reflected inertia (implicitfast integrates kv implicitly). -->
+    <!-- Stiff position servos (Dynamixel-like): gravity sag torque/kp below ~0.01 rad, kv at or above critical
+         damping. kv is integrated implicitly, kp is not: arm kp 3000 made the light wrist chain numerically
+         sensitive at the 2 ms timestep (0.5-tick goal differences grew to 30 ticks), so arms stay at 1500. -->
     <position kp="8000" kv="300" forcerange="-300 300"/>
     <default class="arm">
-      <position kp="3000" kv="50" forcerange="-60 60"/>
+      <position kp="1500" kv="30" forcerange="-60 60"/>
     </default>
   </default>
 

@@ -47,6 +47,12 @@ MODE_POSITION = 3
 
 T = TypeVar("T")
 
+try:
+    from termios import error as _TermiosError  # pyserial lets it through when the device vanishes
+except ImportError:  # pragma: no cover - not POSIX
+    _TermiosError = OSError
+PORT_ERRORS = (OSError, _TermiosError)
+
 
 def _int32(value: int) -> int:
     return value - (1 << 32) if value >= 1 << 31 else value
@@ -134,7 +140,7 @@ class DynamixelBackend(Backend):
             port, self._port = self._port, None
             try:
                 port.closePort()
-            except OSError:
+            except PORT_ERRORS:
                 pass  # the device is gone already
 
     # -- one tick ------------------------------------------------------------------------------------
@@ -186,11 +192,18 @@ class DynamixelBackend(Backend):
     # -- torque --------------------------------------------------------------------------------------
 
     def enable(self) -> None:
-        """Goals at the present positions (wheels stopped), then torque on servo by servo."""
+        """Goals at the present positions (wheels stopped), then torque on, servo by servo.
+
+        The goals are acknowledged single writes, so no servo turns its torque on towards a stale goal.
+        """
         state = self.read_state()
         if state.health.stale:
             raise LinkError(f"port {self.port_name!r}: cannot read the state to enable torque")
-        self.send(Command(t=state.t, q=state.q, dq=np.zeros(self.nq), wheel_speeds=np.zeros(2)))
+        q, _ = self.clamp(Command(t=state.t, q=state.q, dq=np.zeros(self.nq)))
+        for servo in self.hardware.joints:
+            self._write4(servo, ADDR_GOAL_POSITION, servo.to_ticks(q[servo.q_index]))
+        for servo in self.hardware.wheels:
+            self._write4(servo, ADDR_GOAL_VELOCITY, 0)
         self._write_all(ADDR_TORQUE_ENABLE, 1)
 
     def disable(self) -> None:
@@ -202,7 +215,7 @@ class DynamixelBackend(Backend):
             return
         try:
             self._packets.write1ByteTxOnly(self._port, sdk.BROADCAST_ID, ADDR_TORQUE_ENABLE, 0)
-        except OSError:
+        except PORT_ERRORS:
             pass  # nothing more can be done over a dead link
 
     def diagnostics(self) -> dict[str, object]:
@@ -219,12 +232,21 @@ class DynamixelBackend(Backend):
         """Run an SDK transaction; an OS-level port failure (device gone) becomes a ``LinkError``."""
         try:
             return transaction()
-        except OSError as exc:
+        except PORT_ERRORS as exc:
             raise LinkError(f"port {self.port_name!r}: lost: {exc}") from exc
 
     def _write1(self, servo: ServoMap, address: int, value: int) -> None:
         port = self._require()
-        result, error = self._guard(lambda: self._packets.write1ByteTxRx(port, servo.id, address, value))
+        self._check_write(servo, address, value,
+                          *self._guard(lambda: self._packets.write1ByteTxRx(port, servo.id, address, value)))
+
+    def _write4(self, servo: ServoMap, address: int, value: int) -> None:
+        port = self._require()
+        raw = value & 0xFFFFFFFF  # the SDK takes the two's complement as an unsigned 32-bit number
+        self._check_write(servo, address, value,
+                          *self._guard(lambda: self._packets.write4ByteTxRx(port, servo.id, address, raw)))
+
+    def _check_write(self, servo: ServoMap, address: int, value: int, result: int, error: int) -> None:
         if result != sdk.COMM_SUCCESS or error & 0x7F:
             self.comm_errors += result != sdk.COMM_SUCCESS
             text = (self._packets.getTxRxResult(result) if result != sdk.COMM_SUCCESS

@@ -1,0 +1,227 @@
+"""Dynamixel backend over a real pty through dynamixel-sdk, against tools/servo_emulator.py."""
+
+from __future__ import annotations
+
+import copy
+import random
+import sys
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+import dynamixel_sdk as sdk
+import numpy as np
+import pytest
+
+from tests.backends.trajectory import TrajectoryController
+from tools.servo_emulator import PING, Faults, ServoEmulator, crc16, packet, parse, stuff, unstuff
+from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, DynamixelBackend
+from wbc.backends.hardware import HardwareConfig
+from wbc.backends.mujoco_sim import MujocoBackend
+from wbc.errors import ConfigError, LinkError
+from wbc.logs import read_log
+from wbc.loop import LoopConfig, WatchdogConfig, run_loop
+from wbc.robot import RobotModel
+from wbc.state import Command
+
+RATE = 100.0
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return RobotModel("humanoid15")
+
+
+@pytest.fixture(scope="module")
+def hardware_dict(robot) -> dict:
+    return tomllib.loads((robot.description.directory / "hardware.toml").read_text())
+
+
+@pytest.fixture
+def emulator(robot):
+    with ServoEmulator(robot=robot, plant="mujoco", lockstep=1.0 / RATE) as emu:
+        yield emu
+
+
+def run(backend, controller, path, duration=0.3, **watchdog):
+    config = LoopConfig(rate_hz=RATE, duration=duration, realtime=False, log_path=path,
+                        watchdog=WatchdogConfig(**watchdog))
+    with backend:
+        result = run_loop(backend, controller, config)
+    return result, read_log(path)
+
+
+# -- protocol ----------------------------------------------------------------------------------------
+
+
+def test_packets_match_the_protocol_and_the_sdk():
+    # Ping of ID 1, the worked example of the Protocol 2.0 specification.
+    assert packet(1, PING, b"") == bytes.fromhex("FFFFFD00010300011 94E".replace(" ", ""))
+    rng = random.Random(1)
+    sdk_handler = sdk.PacketHandler(2.0)
+    for _ in range(50):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 60)))
+        assert crc16(data) == sdk_handler.updateCRC(0, list(data), len(data))
+    body = b"\x03\xff\xff\xfd\x10\xff\xff\xfd"
+    assert stuff(body) == b"\x03\xff\xff\xfd\xfd\x10\xff\xff\xfd\xfd"
+    assert unstuff(stuff(body)) == body
+    buffer = bytearray(b"\x00\x13" + packet(7, 0x03, b"\x74\x00\xff\xff\xfd\x00"))
+    assert parse(buffer) == (7, 0x03, b"\x74\x00\xff\xff\xfd\x00", True) and not buffer
+
+
+# -- the cross-check ---------------------------------------------------------------------------------
+
+
+def test_same_scenario_in_simulation_and_over_the_serial_link(robot, emulator, tmp_path):
+    serial = DynamixelBackend(robot, port=emulator.port)
+    sim = MujocoBackend(robot)
+    controller = TrajectoryController(serial)  # the hardware limits are the narrower ones
+    result_sim, log_sim = run(sim, controller, tmp_path / "sim.mcap", duration=0.5)
+    result_bus, log_bus = run(serial, controller, tmp_path / "bus.mcap", duration=0.5)
+    assert result_sim.reason == result_bus.reason == "completed"
+    assert len(log_sim.ticks) == len(log_bus.ticks) == 50
+    q_sim = np.array([tick["state"]["q"] for tick in log_sim.ticks])
+    q_bus = np.array([tick["state"]["q"] for tick in log_bus.ticks])
+    joints = serial.joint_index
+    tick = 1.0 / serial.hardware.joints[0].ticks_per_radian
+    assert np.ptp(q_sim[:, joints], axis=0).min() > 50 * tick  # every joint moved
+    assert np.abs(q_bus[:, joints] - q_sim[:, joints]).max() <= 2 * tick  # reading + goal quantisation
+    base = robot.description.base
+    speed_quantum = serial.hardware.velocity_unit * base.wheel_radius  # m/s per velocity unit at the wheel
+    assert q_sim[-1, 0] > 0.05
+    assert np.abs(q_bus[:, :2] - q_sim[:, :2]).max() <= speed_quantum * 0.5 + 2 * tick * base.wheel_radius
+    assert np.abs(q_bus[:, 2] - q_sim[:, 2]).max() <= 4 * tick * base.wheel_radius / base.track_width + 0.01 * 0.5
+    assert result_bus.stats.comm_errors == 0
+
+
+# -- faults ------------------------------------------------------------------------------------------
+
+
+def faults_from(emulator, k0, faults):
+    def hook(k, state):
+        if k == k0:
+            emulator.faults = faults  # after connect: the connection itself must succeed
+    return hook
+
+
+def test_occasional_crc_errors_and_dropped_replies_are_ridden_through(robot, emulator, tmp_path):
+    backend = DynamixelBackend(robot, port=emulator.port)
+    hook = faults_from(emulator, 0, Faults(drop=0.05, corrupt_crc=0.1, seed=3))
+    result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=0.6)
+    assert result.reason == "completed"
+    injected = emulator.counts["dropped"] + emulator.counts["corrupted"]
+    assert injected >= 5 and emulator.counts["dropped"] >= 1
+    assert result.stats.comm_errors == injected == log.ticks[-1]["state"]["health"]["comm_errors"]
+    assert [t["k"] for t in log.ticks] == list(range(60))
+    assert any(t["state"]["health"]["stale"] for t in log.ticks)
+
+
+def test_delayed_replies_within_the_timeout_are_not_errors(robot, emulator, tmp_path):
+    backend = DynamixelBackend(robot, port=emulator.port)
+    hook = faults_from(emulator, 0, Faults(delay=0.3, delay_s=0.005, seed=1))
+    result, _ = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=0.2)
+    assert result.reason == "completed" and emulator.counts["delayed"] > 0 and result.stats.comm_errors == 0
+
+
+def test_persistent_drops_are_a_lost_link(robot, emulator, tmp_path):
+    backend = DynamixelBackend(robot, port=emulator.port)
+    hook = faults_from(emulator, 10, Faults(drop=1.0))
+    result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=1.0,
+                      max_stale_ticks=3, brake_time=0.03)
+    assert result.reason == "link_lost" and result.torque_disabled is True
+    assert [t["k"] for t in log.ticks] == list(range(len(log.ticks)))
+    assert log.ticks[14]["braking"] and not log.ticks[13]["braking"]  # ticks 11..13 stale, tolerated
+
+
+def test_servo_overload_stops_the_robot_and_disables_torque(robot, emulator, tmp_path):
+    backend = DynamixelBackend(robot, port=emulator.port)
+
+    def overload(k, state):
+        if k == 20:
+            emulator.inject_overload("left_elbow_pitch")
+
+    result, log = run(backend, TrajectoryController(backend, hook=overload), tmp_path / "run.mcap",
+                      duration=1.0, brake_time=0.05)
+    assert result.reason == "fault" and "left_elbow_pitch" in result.message and "32" in result.message
+    assert all(servo.table[ADDR_TORQUE_ENABLE] == 0 for servo in emulator.servos.values())
+    first = next(t["k"] for t in log.ticks if t["braking"])
+    assert 20 < first <= 20 + backend.hardware.error_poll_period  # seen at the next error poll
+    assert [t["k"] for t in log.ticks] == list(range(first + 6))  # braking: 0.05 s at 100 Hz + the last tick
+
+
+def test_port_disappearing_cuts_the_run_and_keeps_the_log(robot, emulator, tmp_path):
+    backend = DynamixelBackend(robot, port=emulator.port)
+
+    def unplug(k, state):
+        if k == 25:
+            emulator.vanish()
+
+    result, log = run(backend, TrajectoryController(backend, hook=unplug), tmp_path / "run.mcap", duration=1.0)
+    assert result.reason == "link_lost" and "lost" in result.message and result.torque_disabled
+    assert [t["k"] for t in log.ticks] == list(range(25))  # tick 25 died sending
+    assert log.events[-1]["event"] == "link_lost" and not log.truncated
+
+
+# -- limits, connection ------------------------------------------------------------------------------
+
+
+def test_targets_outside_the_hardware_limits_are_clamped_never_sent(robot, emulator):
+    with DynamixelBackend(robot, port=emulator.port) as backend:
+        backend.enable()
+        servo = backend.hardware.joints[1]  # hip_pitch
+        q = robot.q_home.copy()
+        q[servo.q_index] = 3.0
+        backend.send(Command(t=0.0, q=q, dq=np.zeros_like(q)))
+        backend.read_state()  # answered after the emulator has applied the (unanswered) sync write
+        sent = emulator.servos[servo.id].get(ADDR_GOAL_POSITION, 4)
+        assert sent == servo.to_ticks(servo.max) and backend.clamp_counts[servo.q_index] == 1
+        assert backend.diagnostics()["clamped"] == 1
+
+
+def test_connect_names_a_missing_servo_and_a_missing_port(robot, emulator, tmp_path):
+    del emulator.servos[15]
+    with pytest.raises(LinkError, match=r"id 15 \(left_wrist_pitch\)"):
+        DynamixelBackend(robot, port=emulator.port).connect()
+    with pytest.raises(LinkError, match="cannot open"):
+        DynamixelBackend(robot, port=str(tmp_path / "ttyNONE")).connect()
+
+
+# -- hardware files ----------------------------------------------------------------------------------
+
+
+def edited(data, edit):
+    data = copy.deepcopy(data)
+    edit(data)
+    return data
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["joints"].update(elbow={**d["joints"]["hip_yaw"], "id": 40}), r"joints\.elbow: unknown joint"),
+    (lambda d: d["joints"]["neck_pitch"].update(id=4), r"joints\.neck_pitch\.id: id 4 is already used by "
+                                                       r"joints\.neck_yaw"),
+    (lambda d: d["wheels"]["right"].update(id=1), r"wheels\.right\.id: id 1 is already used by joints\.hip_yaw"),
+    (lambda d: d["joints"]["hip_roll"].pop("zero_offset"), r"joints\.hip_roll: missing field 'zero_offset'"),
+    (lambda d: d["joints"].pop("neck_yaw"), r"joints: no entry for joint\(s\) \['neck_yaw'\]"),
+    (lambda d: d["joints"].update(base_x=d["joints"]["hip_yaw"]), r"joints\.base_x: the base joints"),
+    (lambda d: d["joints"]["hip_yaw"].update(direction=2), r"joints\.hip_yaw\.direction: 2"),
+    (lambda d: d["joints"]["hip_yaw"].update(max=2.0), r"joints\.hip_yaw: limits .* model's range"),
+    (lambda d: d["joints"]["hip_yaw"].update(gain=3), r"joints\.hip_yaw: unknown field 'gain'"),
+    (lambda d: d.pop("baud_rate"), r"baud_rate: missing field"),
+    (lambda d: d.update(baud_rate=12345), r"baud_rate: 12345"),
+    (lambda d: d["wheels"].pop("left"), r"wheels: missing entry 'left'"),
+])
+def test_wrong_hardware_files_name_the_entry(robot, hardware_dict, edit, message):
+    with pytest.raises(ConfigError, match=message):
+        HardwareConfig.from_dict(edited(hardware_dict, edit), robot)
+
+
+def test_shipped_hardware_file_covers_every_joint(robot):
+    config = HardwareConfig.load(robot.description.directory / "hardware.toml", robot)
+    assert [s.name for s in config.joints] == [n for n in robot.joint_names if not n.startswith("base_")]
+    assert len({s.id for s in config.servos}) == 17
+    for servo in config.joints:
+        assert servo.from_ticks(servo.to_ticks(0.3)) == pytest.approx(0.3, abs=0.5 / servo.ticks_per_radian)
+    with pytest.raises(ConfigError, match="not found"):
+        HardwareConfig.load("nowhere.toml", robot)
