@@ -112,9 +112,11 @@ def test_motion_weights_follow_the_previous_velocity():
     np.testing.assert_allclose(motion_joint_limit_weights(q, np.zeros(2), lo, hi), [weight, weight])
 
 
-def test_bad_bounds_are_rejected():
+def test_bad_bounds_and_positions_are_rejected():
     with pytest.raises(InputError, match="q_min"):
         joint_limit_gradient(np.zeros(2), np.array([0.0, 1.0]), np.array([1.0, 1.0]))
+    with pytest.raises(InputError, match=r"q\[1\] = nan"):
+        directional_joint_limit_weights(np.array([0.0, np.nan]), -np.ones(2), np.ones(2))
 
 
 # -- obstacles -----------------------------------------------------------------------------------------

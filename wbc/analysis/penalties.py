@@ -73,6 +73,9 @@ def _bounds(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> tuple[np.nda
     if bad.size:
         i = int(bad[0])
         raise InputError(f"joint {i}: q_min = {q_min[i]} must be below q_max = {q_max[i]}")
+    bad = np.flatnonzero(~np.isfinite(q))
+    if bad.size:
+        raise InputError(f"q[{int(bad[0])}] = {q[bad[0]]}: not finite")
     finite = np.isfinite(q_min) & np.isfinite(q_max)
     lo = np.where(finite, q_min, -1.0)
     hi = np.where(finite, q_max, 1.0)
