@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -178,3 +179,19 @@ def test_controller_must_have_tick(robot):
         run_loop(MujocoBackend(robot), object(), LoopConfig())
     with pytest.raises(InputError, match="rate_hz"):
         LoopConfig(rate_hz=0)
+
+
+def test_paced_loop_skips_the_periods_a_stall_overran(robot, tmp_path):
+    backend = MujocoBackend(robot)
+
+    def stall(k, state):
+        if k == 3:
+            time.sleep(0.1)  # five periods at 50 Hz
+
+    config = LoopConfig(rate_hz=50.0, duration=0.3, realtime=True, log_path=tmp_path / "run.mcap")
+    with backend:
+        result = run_loop(backend, TrajectoryController(backend, hook=stall), config)
+    assert result.stats.deadline_misses >= 1 and result.stats.skipped_ticks >= 4
+    # Every one of the 15 periods is run or skipped (16: a late last tick may skip past the end).
+    assert 15 <= result.stats.ticks + result.stats.skipped_ticks <= 16
+    assert [tick["k"] for tick in read_log(tmp_path / "run.mcap").ticks] == list(range(result.stats.ticks))

@@ -8,8 +8,8 @@ One tick (period ``1 / rate_hz``)::
     backend.send(command); log (state, command, timing, diagnostics)
 
 ``realtime=True`` sleeps to each tick's deadline on the wall clock and stamps the tick with the wall time of
-its wake-up; ``realtime=False`` runs as fast as the backend allows with ``t = k / rate_hz`` (a simulator,
-or a servo emulator in lock-step).
+its wake-up (after an overrun, the periods already past are skipped); ``realtime=False`` runs as fast as the
+backend allows with ``t = k / rate_hz`` (a simulator, or a servo emulator in lock-step).
 
 Watchdog: a state with non-finite values, a servo hardware error, a backend health fault, more than
 ``max_stale_ticks`` consecutive stale readings or no fresh reading for ``stale_timeout`` s, or an invalid
@@ -59,11 +59,13 @@ class WatchdogConfig:
 @dataclass(frozen=True)
 class LoopConfig:
     """rate_hz: tick rate (Hz). duration: s of loop time to run (None: until Ctrl-C or a fault).
-    realtime: pace ticks to the wall clock. log_path: the MCAP tick log to write (None: no log)."""
+    realtime: pace ticks to the wall clock. log_path: the MCAP tick log to write (None: no log).
+    spin: s before each deadline spent busy-waiting instead of sleeping (paced runs; 0 to never spin)."""
 
     rate_hz: float = 100.0
     duration: float | None = None
     realtime: bool = True
+    spin: float = 0.0005
     log_path: str | Path | None = None
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
 
@@ -77,7 +79,11 @@ class LoopConfig:
 @dataclass
 class LoopStats:
     """Timing of a run. Latency: wake-up to command sent; jitter: wake-up minus scheduled time (ms).
-    A deadline miss is a tick that ended after the next tick's scheduled start (paced runs only)."""
+
+    A deadline miss is a tick that ended after the next tick's scheduled start (paced runs only); the
+    periods it overran are skipped (``skipped_ticks``) rather than run back to back, so the controller
+    never sees a burst of ticks after a stall.
+    """
 
     ticks: int = 0
     wall_time: float = 0.0
@@ -85,6 +91,7 @@ class LoopStats:
     latency_ms: dict[str, float] = field(default_factory=dict)
     jitter_ms: dict[str, float] = field(default_factory=dict)
     deadline_misses: int = 0
+    skipped_ticks: int = 0
     stale_ticks: int = 0
     comm_errors: int = 0
 
@@ -176,7 +183,8 @@ class Loop:
         reason, message = "completed", ""
         pending_error: BaseException | None = None
         start = time.perf_counter()
-        k = 0
+        k = 0  # tick index (logged)
+        slot = 0  # schedule index: ticks that could not start in their period are skipped, not bunched
 
         def event(t: float, kind: str, text: str) -> None:
             if log is not None:
@@ -189,11 +197,14 @@ class Loop:
 
         event(0.0, "start", f"{cfg.rate_hz} Hz, realtime={cfg.realtime}")
         while True:
-            scheduled = k * period
+            scheduled = slot * period
             if cfg.realtime:
-                delay = start + scheduled - time.perf_counter()
+                deadline = start + scheduled
+                delay = deadline - time.perf_counter() - cfg.spin
                 if delay > 0:
                     time.sleep(delay)
+                while time.perf_counter() < deadline:
+                    pass  # the OS wakes a sleeper up to ~1 ms late: spin the last `spin` seconds
                 wake = time.perf_counter() - start
                 t, jitter = wake, wake - scheduled
             else:
@@ -262,6 +273,11 @@ class Loop:
                                        "timing": {"latency": end - wake, "jitter": jitter, "missed": missed},
                                        "backend": backend.diagnostics()})
             k += 1
+            slot += 1
+            if cfg.realtime and end > slot * period:
+                late = math.ceil(end / period) - slot
+                stats.skipped_ticks += late
+                slot += late
             if braking and t >= brake_end - 1e-9:
                 break
         disable = reason in ("fault", "link_lost")

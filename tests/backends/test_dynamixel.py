@@ -225,3 +225,17 @@ def test_shipped_hardware_file_covers_every_joint(robot):
         assert servo.from_ticks(servo.to_ticks(0.3)) == pytest.approx(0.3, abs=0.5 / servo.ticks_per_radian)
     with pytest.raises(ConfigError, match="not found"):
         HardwareConfig.load("nowhere.toml", robot)
+
+
+def test_first_order_servo_plant_follows_the_goals(robot, tmp_path):
+    with ServoEmulator(robot=robot, plant="first_order", lockstep=1.0 / RATE) as emu:
+        backend = DynamixelBackend(robot, port=emu.port)
+        controller = TrajectoryController(backend, frequency=0.25)
+        result, log = run(backend, controller, tmp_path / "run.mcap", duration=0.5)
+    assert result.reason == "completed"
+    joints = backend.joint_index
+    q = np.array(log.ticks[-1]["state"]["q"])
+    target = controller.target(log.ticks[-1]["t"])
+    assert np.abs(q[joints] - target[joints]).max() < 0.05  # tau = 30 ms behind a 1.6 rad/s target
+    assert np.abs(q[joints] - robot.q_home[joints]).max() > 0.3
+    assert log.ticks[-1]["state"]["base_twist"][0] > 0.15  # wheels at (2, 3) rad/s: 0.2 m/s
