@@ -15,10 +15,10 @@ from wbc.robot import Chain
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 
 
-def _gap_ok(robot, task, q) -> bool:
+def _gap_ok(robot, task, q, weights) -> bool:
     """True when the eigen-gap floor is inactive, so the analytic derivative is the true one."""
     robot.update(q)
-    J_v = robot.jacobian(task.frame)[:3, task.chain_indices] * task._scale
+    J_v = robot.jacobian(task.frame)[:3, task.chain_indices] / np.sqrt(weights[task.chain_indices])
     lam = np.linalg.eigvalsh(J_v @ J_v.T)[::-1]
     return lam[0] - lam[1] > 0.05 * lam[0]
 
@@ -32,8 +32,9 @@ def test_jacobian_matches_finite_differences(robot, chain, penalised):
     while checked < 4:
         q = random_q(robot, rng)
         task.set_direction(rng.standard_normal(3))
-        task.set_joint_weights(rng.uniform(1.0, 5.0, robot.nv) if penalised else None)
-        if not _gap_ok(robot, task, q):
+        weights = rng.uniform(1.0, 5.0, robot.nv) if penalised else np.ones(robot.nv)
+        task.set_joint_weights(weights)
+        if not _gap_ok(robot, task, q, weights):
             continue
         worst = max(worst, fd_jacobian_error(task, robot, q, h=1e-6))
         checked += 1

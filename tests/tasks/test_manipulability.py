@@ -7,7 +7,8 @@ import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error
-from wbc.analysis.manipulability import singular_value_product
+from wbc.analysis.hessian import kinematic_hessian
+from wbc.analysis.manipulability import manipulability_gradient, singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain
 from wbc.tasks.manipulability import ManipulabilityTask
@@ -22,8 +23,11 @@ def test_jacobian_matches_finite_differences(robot, chain, rows, penalised):
     worst = 0.0
     for _ in range(4):
         task.set_joint_weights(rng.uniform(1.0, 5.0, robot.nv) if penalised else None)
-        worst = max(worst, fd_jacobian_error(task, robot, random_q(robot, rng)))
-    assert worst < 1e-6
+        q = random_q(robot, rng)
+        error = fd_jacobian_error(task, robot, q)
+        # near-singular samples have gradients of ~50: compare relative to the gradient's size
+        worst = max(worst, error / max(1.0, np.abs(task.compute_jacobian(robot)).max()))
+    assert worst < 1e-7
 
 
 def test_error_is_log_ratio_and_row_is_inactive_above_target(robot):
@@ -61,3 +65,19 @@ def test_bad_inputs_name_the_field(robot):
         ManipulabilityTask(robot, target=1.0, weight=-2.0)
     with pytest.raises(InputError, match="joint_weights"):
         ManipulabilityTask(robot, target=1.0).set_joint_weights(np.ones(3))
+
+
+def test_gradient_agrees_with_analysis(robot):
+    rng = np.random.default_rng(63)
+    task = ManipulabilityTask(robot, target=1e3, side="left", kappa_rot=0.5)
+    weights = rng.uniform(1.0, 4.0, robot.nv)
+    task.set_joint_weights(weights)
+    robot.update(random_q(robot, rng))
+    idx = task.chain_indices
+    J = robot.jacobian(task.frame)[:, idx] * np.array([1, 1, 1, 0.5, 0.5, 0.5])[:, None] / np.sqrt(weights[idx])
+    H = kinematic_hessian(robot.jacobian(task.frame)[:, idx]) * np.array([1, 1, 1, 0.5, 0.5, 0.5])[:, None]
+    H = H / np.sqrt(weights[idx])
+    w = singular_value_product(J)
+    assert task.manipulability(robot) == pytest.approx(w, rel=1e-12)
+    expected = -manipulability_gradient(J, H) / w
+    assert np.abs(task.compute_jacobian(robot)[0, idx] - expected).max() < 1e-9 * np.abs(expected).max()

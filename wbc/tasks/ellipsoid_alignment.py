@@ -35,10 +35,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wbc.analysis.hessian import kinematic_hessian
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Task, finite_array
+from wbc.tasks.chain_hessian import ChainHessian
 
 
 def _unit(value: object, field: str) -> np.ndarray:
@@ -85,8 +85,8 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        self._chain_in_path = np.searchsorted(self.path_indices, self.chain_indices)
-        self._scale = np.ones(self.chain_indices.size)
+        self._hessian = ChainHessian(self.path_indices, self.chain_indices, angular=False)
+        self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
     def set_direction(self, direction: np.ndarray, preview: Sequence[np.ndarray] | None = None) -> None:
@@ -106,7 +106,7 @@ class EllipsoidAlignmentTask(Task):
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each ≥ 1 (method.md 3), or None for W = I."""
         if weights is None:
-            self._scale = np.ones(self.chain_indices.size)
+            self._scale = None
             return
         w = finite_array(weights, (self.nv,), f"{self.name}.joint_weights")
         if np.any(w <= 0.0):
@@ -124,8 +124,11 @@ class EllipsoidAlignmentTask(Task):
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         theta = self.direction
         J_path = robot.jacobian(self.frame)[:, self.path_indices]
-        H_v = kinematic_hessian(J_path)[:, :3, self._chain_in_path] * self._scale  # (p, 3, m)
-        J_v = J_path[:3, self._chain_in_path] * self._scale  # (3, m)
+        H_v = self._hessian(J_path)  # (p, 3, m)
+        J_v = J_path[:3, self._hessian.sub]  # (3, m)
+        if self._scale is not None:
+            H_v = H_v * self._scale
+            J_v = J_v * self._scale
         A = J_v @ J_v.T
         lam, vec = np.linalg.eigh(A)
         lam, vec = lam[::-1], vec[:, ::-1]
@@ -133,18 +136,18 @@ class EllipsoidAlignmentTask(Task):
         if trace <= 0.0:  # J_v = 0: no ellipsoid, nothing to differentiate
             zeros = np.zeros(self.path_indices.size)
             return 0.0, 0.0, zeros, zeros
-        v1 = vec[:, 0] if vec[:, 0] @ theta >= 0.0 else -vec[:, 0]
-        X = np.column_stack((theta, v1, vec[:, 1], vec[:, 2]))  # (3, 4)
+        # every term below is even in each v_i, so no sign fixing is needed until c is returned
+        X = np.concatenate((theta[:, None], vec), axis=1)  # (3, 4): θ̂, v₁, v₂, v₃
         # T[k, a, b] = X_aᵀ H_k J_vᵀ X_b, so X_aᵀ (∂A/∂q_k) X_b = T[k, a, b] + T[k, b, a]
-        T = np.einsum("ia,kin,nb->kab", X, H_v, J_v.T @ X)
+        T = (X.T @ H_v) @ (J_v.T @ X)
         dA = T + T.transpose(0, 2, 1)
-        c = float(theta @ v1)
+        cos = theta @ vec  # θ̂ᵀv_i (3,)
         gaps = np.maximum(lam[0] - lam[1:], self.gap_floor * lam[0])
-        d_axis = -2.0 * c * (dA[:, 2:, 1] @ ((theta @ vec[:, 1:]) / gaps))
-        num = float(theta @ A @ theta)
-        d_trace = 2.0 * np.einsum("kin,in->k", H_v, J_v)
+        d_axis = (-2.0 * cos[0]) * (dA[:, 2:, 1] @ (cos[1:] / gaps))
+        num = float(cos * cos @ lam)  # θ̂ᵀAθ̂
+        d_trace = dA[:, 1, 1] + dA[:, 2, 2] + dA[:, 3, 3]  # tr ∂A in the eigenbasis
         d_rho = (dA[:, 0, 0] * trace - num * d_trace) / trace**2
-        return c, num / trace, d_axis, d_rho
+        return abs(float(cos[0])), num / trace, d_axis, d_rho
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         c, rho, d_axis, d_rho = self._evaluate(robot)

@@ -9,12 +9,14 @@ the rotational ones scaled by κ_rot, method.md 2; 'translation': J_v, 3 rows) a
 weights of method.md 3 (identity unless ``set_joint_weights`` is called). ∏σ_i is √det(J̃J̃ᵀ) when the chain
 has at least as many joints as rows, and stays meaningful for a 5-joint arm with 6 rows (method.md 2).
 
-Jacobian (1, nv): −∂log w/∂q = −(∂w/∂q)/w, with ∂w/∂q from the kinematic Hessian (``manipulability_gradient``,
-method.md 8); 0 when w ≥ w_t (the row is then inactive: the task only ever raises w). Why the logarithm: the
-row is scale-free (w of a 6×8 Jacobian spans decades) and the cost (log w_t − log w)² grows without bound at a
-singularity, so the task acts as a barrier; w is floored at 1e-12 there. Set w_t above what the robot can
-reach to keep pushing (its ``weight`` then sets how hard). Upstream joints (base, hip for the arm chain) only
-rotate the chain's Jacobian, which leaves every σ_i unchanged, so their columns are exactly 0.
+Jacobian (1, nv): −∂log w/∂q_k = −Σ_i u_iᵀH_k v_i/σ_i (method.md 8; the log form of
+``manipulability_gradient``) from the kinematic Hessian H_k; 0 when w ≥ w_t, so the row is then inactive and
+the task only ever raises w. Why the logarithm: the row is scale-free (w of a 6×8 Jacobian spans decades) and
+the cost (log w_t − log w)² grows without bound at a singularity, so the task acts as a barrier (weight it
+accordingly: near a singularity its row dominates the QP). Below w = 1e-12 the error is frozen at
+log(w_t/1e-12) and the row falls silent. Set w_t above what the robot can reach to keep pushing (``weight``
+then sets how hard). Upstream joints (base, and hip for the arm chain) only rotate the chain's Jacobian, which
+leaves every σ_i unchanged, so their columns are exactly 0.
 """
 
 from __future__ import annotations
@@ -23,11 +25,11 @@ import math
 
 import numpy as np
 
-from wbc.analysis.hessian import kinematic_hessian
-from wbc.analysis.manipulability import manipulability_gradient, singular_value_product
+from wbc.analysis.manipulability import singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Task, finite_array
+from wbc.tasks.chain_hessian import ChainHessian
 
 _W_FLOOR = 1e-12
 
@@ -60,7 +62,8 @@ class ManipulabilityTask(Task):
         self.chain_indices = robot.chain_indices(side, chain)
         self._rows = slice(0, 6 if rows == "full" else 3)
         self._row_scale = np.array([1.0, 1.0, 1.0, kappa_rot, kappa_rot, kappa_rot])[self._rows, None]
-        self._scale = np.ones(self.chain_indices.size)
+        self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
+        self._hessian = ChainHessian(self.chain_indices, self.chain_indices, angular=rows == "full")
         self.set_target(target)
 
     def set_target(self, target: float) -> None:
@@ -73,7 +76,7 @@ class ManipulabilityTask(Task):
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each > 0 (method.md 3), or None for W = I."""
         if weights is None:
-            self._scale = np.ones(self.chain_indices.size)
+            self._scale = None
             return
         w = finite_array(weights, (self.nv,), f"{self.name}.joint_weights")
         if np.any(w <= 0.0):
@@ -82,18 +85,27 @@ class ManipulabilityTask(Task):
 
     def manipulability(self, robot: RobotModel) -> float:
         """w = ∏σ_i(J̃) at the robot's configuration."""
-        J = robot.jacobian(self.frame)[self._rows, self.chain_indices] * self._row_scale * self._scale
-        return singular_value_product(J)
+        J = robot.jacobian(self.frame)[self._rows, self.chain_indices] * self._row_scale
+        return singular_value_product(J if self._scale is None else J * self._scale)
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         J_chain = robot.jacobian(self.frame)[:, self.chain_indices]
-        J = J_chain[self._rows] * self._row_scale * self._scale
-        w = max(singular_value_product(J), _W_FLOOR)
-        e = max(self.log_target - math.log(w), 0.0)
+        J = J_chain[self._rows] * self._row_scale
+        if self._scale is not None:
+            J = J * self._scale
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        w = float(np.prod(s))
         jacobian = np.zeros((1, self.nv))
-        if e > 0.0:
-            H = kinematic_hessian(J_chain)[:, self._rows, :] * self._row_scale * self._scale
-            jacobian[0, self.chain_indices] = -manipulability_gradient(J, H) / w
+        e = self.log_target - math.log(max(w, _W_FLOOR))
+        if e <= 0.0:
+            return np.zeros(1), jacobian
+        if w > _W_FLOOR:  # below it the error is frozen and the row falls silent (no 1/w blow-up)
+            # ∂log w/∂q_k = Σ_i u_iᵀH_k v_i/σ_i = Σ K ∘ H_k with K = U Σ⁻¹ Vᵀ = J⁺ᵀ (method.md 8)
+            H = self._hessian(J_chain)[:, self._rows] * self._row_scale
+            if self._scale is not None:
+                H = H * self._scale
+            K = (U / s) @ Vt
+            jacobian[0, self.chain_indices] = -(H.reshape(H.shape[0], -1) @ K.ravel())
         return np.array([e]), jacobian
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
