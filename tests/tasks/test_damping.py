@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import mink
+import mujoco
 import numpy as np
 import pytest
 
@@ -28,3 +30,11 @@ def test_bad_weight_names_the_field(robot):
         DampingTask(robot, np.ones(3))
     with pytest.raises(InputError, match="weight"):
         DampingTask(robot, np.nan)
+
+
+def test_matches_mink_damping_task(robot):
+    model = mujoco.MjModel.from_xml_path(str(robot.description.mjcf_path))
+    configuration = mink.Configuration(model)
+    theirs = mink.DampingTask(model, cost=0.3).compute_qp_objective(configuration)  # mink's cost is √weight
+    ours = DampingTask(robot, 0.09).compute_qp_objective(robot)
+    assert np.allclose(ours.H, theirs.H) and np.allclose(ours.c, theirs.c)

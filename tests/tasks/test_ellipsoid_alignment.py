@@ -103,7 +103,9 @@ def test_bad_inputs_name_the_field(robot):
         task.set_joint_weights(np.zeros(robot.nv))
     with pytest.raises(InputError, match="rho_target"):
         EllipsoidAlignmentTask(robot, rho_target=1.5)
-    with pytest.raises(InputError, match="weight"):
+    with pytest.raises(InputError, match="axis_weight"):
         EllipsoidAlignmentTask(robot, axis_weight=-1.0)
+    with pytest.raises(InputError, match="elongation_weight"):
+        EllipsoidAlignmentTask(robot, elongation_weight=np.inf)
     with pytest.raises(InputError, match="side"):
         EllipsoidAlignmentTask(robot, side="middle")

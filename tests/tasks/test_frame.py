@@ -126,7 +126,7 @@ def test_bad_inputs_name_the_field(robot):
     with pytest.raises(InputError, match=r"target\.rotation"):
         task.set_target(np.zeros(3))
         task.compute_error(robot)
-    with pytest.raises(InputError, match="no_such_frame"):
+    with pytest.raises(InputError, match=r"frame: frame 'no_such_frame'"):
         FrameTask(robot, "no_such_frame")
     with pytest.raises(InputError, match="position_weight"):
         FrameTask(robot, "left", position_weight=-1.0)

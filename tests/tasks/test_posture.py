@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import mink
+import mujoco
 import numpy as np
 import pytest
 
@@ -41,3 +43,18 @@ def test_bad_inputs_name_the_field(robot):
         PostureTask(robot, weight=-1.0)
     with pytest.raises(InputError, match="weight"):
         PostureTask(robot, weight=np.ones(4))
+
+
+def test_matches_mink_posture_task(robot):
+    configuration = mink.Configuration(mujoco.MjModel.from_xml_path(str(robot.description.mjcf_path)))
+    rng = np.random.default_rng(12)
+    q, q_target = random_q(robot, rng), random_q(robot, rng)
+    robot.update(q)
+    configuration.update(q)
+    ours = PostureTask(robot, weight=4.0, target=q_target)
+    theirs = mink.PostureTask(configuration.model, cost=2.0)  # mink's cost is √weight
+    theirs.set_target(q_target)
+    idx = ours.indices
+    assert np.allclose(ours.compute_error(robot), theirs.compute_error(configuration)[idx], atol=1e-14)
+    H_mink = theirs.compute_qp_objective(configuration).H
+    assert np.allclose(ours.compute_qp_objective(robot).H[np.ix_(idx, idx)], H_mink[np.ix_(idx, idx)])

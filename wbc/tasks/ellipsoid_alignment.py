@@ -70,7 +70,9 @@ class EllipsoidAlignmentTask(Task):
         name = name or f"EllipsoidAlignmentTask({side})"
         for field, value, ok in (("rho_target", rho_target, 0.0 < rho_target <= 1.0),
                                  ("gap_floor", gap_floor, 0.0 < gap_floor < 1.0),
-                                 ("preview_decay", preview_decay, 0.0 <= preview_decay < 1.0)):
+                                 ("preview_decay", preview_decay, 0.0 <= preview_decay < 1.0),
+                                 ("axis_weight", axis_weight, axis_weight >= 0.0),
+                                 ("elongation_weight", elongation_weight, elongation_weight >= 0.0)):
             if not (np.isfinite(value) and ok):
                 raise InputError(f"{name}.{field} = {value!r}: out of range")
         super().__init__(np.array([axis_weight, elongation_weight], dtype=float), gain, lm_damping, name)

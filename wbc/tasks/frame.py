@@ -105,7 +105,10 @@ class FrameTask(Task):
         if mode not in POSE_ROWS:
             raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
         self.frame = robot.hand_frame(frame) if frame in ("left", "right") else frame
-        robot.frame_id(self.frame)  # unknown frames fail here, naming the frame
+        try:
+            robot.frame_id(self.frame)
+        except InputError as exc:
+            raise InputError(f"{name}.frame: {exc}") from None
         self.mode = mode
         self._rows = POSE_ROWS[mode]
         super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
