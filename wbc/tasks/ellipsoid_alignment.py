@@ -77,6 +77,7 @@ class EllipsoidAlignmentTask(Task):
                 raise InputError(f"{name}.{field} = {value!r}: out of range")
         super().__init__(np.array([axis_weight, elongation_weight], dtype=float), gain, lm_damping, name)
         self.frame = robot.hand_frame(side)
+        self.side = side
         self.nv = robot.nv
         self.rho_target = float(rho_target)
         self.gap_floor = float(gap_floor)

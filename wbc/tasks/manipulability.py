@@ -58,6 +58,7 @@ class ManipulabilityTask(Task):
             raise InputError(f"{name}.weight = {weight!r}: expected a number (one row)")
         super().__init__(weight, gain, lm_damping, name)
         self.frame = robot.hand_frame(side)
+        self.side = side
         self.nv = robot.nv
         self.chain_indices = robot.chain_indices(side, chain)
         self._rows = slice(0, 6 if rows == "full" else 3)
