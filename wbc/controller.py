@@ -14,9 +14,10 @@ The base goes through Ruckig as two DoFs, its forward path length s and its yaw 
 non-holonomic by construction: dq_base = [v cos ψ, v sin ψ, ω] and wheel speeds follow from (v, ω).
 
 Failure handling: any exception inside the tick (an ``InputError`` from a NaN target, a solver failure or
-infeasibility, a Ruckig error) is caught. An infeasible QP is first solved again without the acceleration
-box (Ruckig still limits the command's acceleration); if that fails too the command brakes: Ruckig's
-jerk-limited stop from the current command state. Every such tick is flagged in ``diagnostics`` and counted.
+infeasibility, a Ruckig error) is caught. An infeasible QP is solved again with each row's bound raised to
+what the step box can reach (best effort, motion still smooth), then without the acceleration box (Ruckig
+still limits the command's acceleration); if that fails too the command brakes: Ruckig's jerk-limited stop
+from the current command state. Every such tick is flagged in ``diagnostics`` and counted.
 Last guard: a joint command is never moved beyond a position limit it is inside of (it is held at the limit).
 
 Configuration is data: ``ControllerConfig`` (and nested configs) load from a dict or TOML, errors name the
@@ -79,11 +80,16 @@ class JointLimitConfig:
 
 @dataclass
 class ObstacleConfig:
-    """``ObstacleConstraint`` parameters (method.md 10): d_i, d_s in m, gain ξ in m/s."""
+    """``ObstacleConstraint`` parameters (method.md 10): d_i, d_s, lag margin in m, gain ξ in m/s, braking
+    deceleration (m/s²) and jerk (m/s³) of an approach, the fastest approach speed (m/s)."""
 
     influence_distance: float = 0.10
     stop_distance: float = 0.02
     gain: float = 0.5
+    lag_margin: float = 0.01
+    deceleration: float = 1.0
+    jerk: float = 10.0
+    max_approach_speed: float = 1.5
     self_collision: bool = True
     weighting: bool = True
 
@@ -101,7 +107,7 @@ class ControllerConfig:
     metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
     velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.
     wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
-    infeasible QP without the acceleration box before braking. diagnostics_every: compute the expensive
+    infeasible QP with relaxed rows, then without the acceleration box, before braking. diagnostics_every: compute the expensive
     diagnostics (extended manipulability, 64 SVDs per hand; similarity index) every N ticks, 0 = never.
     chain: the hand chain of the manipulability diagnostics (method.md 11.1).
     """
@@ -194,8 +200,9 @@ def standard_constraints(robot: RobotModel, config: ControllerConfig | None = No
         from wbc.constraints.obstacles import ObstacleConstraint
 
         ob = config.obstacles
-        out.append(ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain,
-                                      ob.self_collision, ob.weighting))
+        out.append(ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain, ob.self_collision,
+                                      ob.weighting, deceleration=ob.deceleration, jerk=ob.jerk,
+                                      max_approach_speed=ob.max_approach_speed, lag_margin=ob.lag_margin))
     return out
 
 
@@ -286,8 +293,7 @@ class Controller:
             self.robot.update(q)
             result = self._solve(diagnostics)
             command = self._command(q, result.x, state.t, braking=False)
-            diagnostics["active_constraints"] = self.qp.active(result.x, self.robot.joint_names)
-            self._diagnose(diagnostics, q)
+            self._diagnose(diagnostics, q, result.x)
         except Exception as exc:  # a tick must always return a command: brake and report
             self.failures += 1
             diagnostics["flags"].append("braking")
@@ -305,10 +311,13 @@ class Controller:
         solve_time = result.solve_time
         if not result.ok and self.config.relax_on_infeasible:
             self.relaxed += 1
-            diagnostics["flags"].append("relaxed")
-            qp.build(self.robot, self.tasks, self.constraints, self.dt, relax=True)
-            result = qp.solve()
-            solve_time += result.solve_time
+            for relax in ("rows", "bounds"):
+                diagnostics["flags"].append(f"relaxed_{relax}")
+                qp.build(self.robot, self.tasks, self.constraints, self.dt, relax=relax)
+                result = qp.solve()
+                solve_time += result.solve_time
+                if result.ok:
+                    break
         diagnostics.update(qp_status=result.status, solve_time_us=1e6 * solve_time, violation=result.violation)
         if not result.ok:
             raise SolveError(result.status)
@@ -375,12 +384,16 @@ class Controller:
 
     # -- diagnostics -------------------------------------------------------------------------------
 
-    def _diagnose(self, out: dict[str, Any], q: np.ndarray) -> None:
-        robot = self.robot
-        out["task_errors"] = {t.name: float(np.linalg.norm(t.compute_error(robot))) for t in self.tasks}
+    def _diagnose(self, out: dict[str, Any], q: np.ndarray, step: np.ndarray) -> None:
+        """Every ``diagnostics_every`` ticks (they cost more than the QP): task error norms, the names of the
+        binding bounds and rows, conventional and extended manipulability of both hands (method.md 2, 6),
+        the similarity index and anisotropy of every task with a ``direction`` and a ``side`` (method.md 7)."""
         every = self.config.diagnostics_every
         if every == 0 or (self.ticks - 1) % every:
             return
+        robot = self.robot
+        out["task_errors"] = {t.name: float(np.linalg.norm(t.compute_error(robot))) for t in self.tasks}
+        out["active_constraints"] = self.qp.active(step, robot.joint_names)
         lim = robot.limits
         scene_rows = self._obstacle_distances()
         manip: dict[str, Any] = {}

@@ -180,15 +180,19 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int) -> tuple[np.ndarray, np.ndar
     """Intersect boxes in ascending ``priority``; a disjoint box collapses to the nearest point of the
     intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty."""
     lo, hi = np.full(nv, -np.inf), np.full(nv, np.inf)
-    for b in sorted(bounds, key=lambda b: b.priority):
+    for b in sorted(bounds, key=_priority):
         new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
         empty = new_lo > new_hi
         if empty.any():
             nearest = np.where(b.lower > hi, hi, lo)
-            new_lo = np.where(empty, nearest, new_lo)
-            new_hi = np.where(empty, nearest, new_hi)
+            new_lo[empty] = nearest[empty]
+            new_hi[empty] = nearest[empty]
         lo, hi = new_lo, new_hi
     return lo, hi
+
+
+def _priority(b: Bounds) -> int:
+    return b.priority
 
 
 class QP:
@@ -215,18 +219,44 @@ class QP:
         self.c = np.zeros(nv)
         self.metric = np.ones(nv)
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        self.G, self.h = np.zeros((0, nv)), np.zeros(0)
-        self.A, self.b = np.zeros((0, nv)), np.zeros(0)
-        self.labels: tuple[str, ...] = ()
-        self.eq_labels: tuple[str, ...] = ()
+        self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
+        self.m_in = self.m_eq = 0
+        self._row_labels: list[tuple[str, ...]] = []
         self._diag = np.diag_indices(nv)
 
+    # Views of the stacked rows [G; A] of the last build.
+    @property
+    def G(self) -> np.ndarray:
+        return self._C[: self.m_in]
+
+    @property
+    def h(self) -> np.ndarray:
+        return self._up[: self.m_in]
+
+    @property
+    def A(self) -> np.ndarray:
+        return self._C[self.m_in: self.m_in + self.m_eq]
+
+    @property
+    def b(self) -> np.ndarray:
+        return self._up[self.m_in: self.m_in + self.m_eq]
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Labels of the inequality rows of the last build (``Rows.labels``, or 'row<i>')."""
+        out: list[str] = []
+        for labels in self._row_labels:
+            out += labels
+        return tuple(out)
+
     def build(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint], dt: float,
-              relax: bool = False) -> None:
+              relax: str | None = None) -> None:
         """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
 
-        ``relax`` drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0):
-        the fallback when the full problem is infeasible.
+        ``relax`` (the fallbacks when the full problem is infeasible): 'rows' raises each row's h to what the
+        box can reach, h_i ≥ min over the box of G_i Δq (the best effort on every row while the motion stays
+        one the smoother can follow); 'bounds' drops the relaxable bounds (the acceleration box) and lets
+        every row accept Δq = 0 (h ≥ 0).
         """
         H, c = self.H, self.c
         H.fill(0.0)
@@ -235,16 +265,17 @@ class QP:
             objective = task.compute_qp_objective(robot)
             H += objective.H
             c += objective.c
-        self.metric.fill(1.0)
+        metric = self.metric
+        metric.fill(1.0)
         bounds: list[Bounds] = []
         ineq: list[Rows] = []
         eq: list[Rows] = []
         for con in constraints:
             w = con.compute_metric(robot, dt)
             if w is not None:
-                self.metric *= w
+                metric *= w
             b = con.compute_bounds(robot, dt)
-            if b is not None and not (relax and b.relaxable):
+            if b is not None and not (relax == "bounds" and b.relaxable):
                 bounds.append(b)
             rows = con.compute_qp_inequalities(robot, dt)
             if rows is not None and rows.vector.size:
@@ -252,32 +283,49 @@ class QP:
             rows = con.compute_qp_equalities(robot, dt)
             if rows is not None and rows.vector.size:
                 eq.append(rows)
-        np.minimum(self.metric, self.metric_cap, out=self.metric)
-        H[self._diag] += self.regularization * self.metric
+        np.minimum(metric, self.metric_cap, out=metric)
+        H[self._diag] += self.regularization * metric
         self.lb, self.ub = merge_bounds(bounds, self.nv)
-        self.G, self.h, self.labels = self._stack(ineq)
-        if relax:
-            np.maximum(self.h, 0.0, out=self.h)
-        self.A, self.b, self.eq_labels = self._stack(eq)
+        self._stack(ineq, eq, relax)
 
-    def _stack(self, rows: list[Rows]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-        if not rows:
-            return np.zeros((0, self.nv)), np.zeros(0), ()
-        labels: tuple[str, ...] = ()
-        for r in rows:
-            labels += tuple(r.labels) if len(r.labels) == r.vector.size else (f"row{i}" for i in range(r.vector.size))
-        return np.vstack([r.matrix for r in rows]), np.concatenate([r.vector for r in rows]), labels
+    def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
+        m_in = sum(r.vector.size for r in ineq)
+        m = m_in + sum(r.vector.size for r in eq)
+        if m > self._up.size:
+            cap = max(m, 2 * self._up.size)
+            self._C, self._lo, self._up = np.zeros((cap, self.nv)), np.zeros(cap), np.zeros(cap)
+        C, lo, up = self._C, self._lo, self._up
+        k = 0
+        self._row_labels = []
+        for r in ineq:
+            n = r.vector.size
+            C[k:k + n] = r.matrix
+            up[k:k + n] = r.vector
+            self._row_labels.append(tuple(r.labels) if len(r.labels) == n else tuple(f"{k + i}" for i in range(n)))
+            k += n
+        lo[:m_in] = -INF
+        if relax == "bounds":
+            np.maximum(up[:m_in], 0.0, out=up[:m_in])
+        elif relax == "rows" and m_in:
+            G = C[:m_in]
+            reach = np.minimum(G * self.lb, G * self.ub).sum(axis=1)
+            np.maximum(up[:m_in], reach + 1e-9, out=up[:m_in])
+        for r in eq:
+            n = r.vector.size
+            C[k:k + n] = r.matrix
+            up[k:k + n] = r.vector
+            lo[k:k + n] = r.vector
+            k += n
+        self.m_in, self.m_eq = m_in, m - m_in
 
     def solve(self) -> QPResult:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
         start = time.perf_counter()
-        m_in, m_eq = self.h.size, self.b.size
-        C = np.vstack((self.G, self.A)) if m_eq else self.G
-        lo = np.concatenate((np.full(m_in, -INF), self.b))
-        up = np.concatenate((self.h, self.b))
+        m = self.m_in + self.m_eq
         lb, ub = np.maximum(self.lb, -INF), np.minimum(self.ub, INF)
         try:
-            x, status = self._backend.solve(self.H, self.c, lb, ub, C, lo, up, m_eq)
+            x, status = self._backend.solve(self.H, self.c, lb, ub, self._C[:m], self._lo[:m], self._up[:m],
+                                            self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
@@ -292,16 +340,17 @@ class QP:
     def violation(self, x: np.ndarray) -> float:
         """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
         v = max(0.0, float(np.max(self.lb - x)), float(np.max(x - self.ub)))
-        if self.h.size:
-            v = max(v, float(np.max(self.G @ x - self.h)))
-        if self.b.size:
-            v = max(v, float(np.max(np.abs(self.A @ x - self.b))))
+        m = self.m_in + self.m_eq
+        if m:
+            r = self._C[:m] @ x
+            v = max(v, float(np.max(r - self._up[:m])), float(np.max(self._lo[:m] - r)))
         return v
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
         """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""
         out = [f"{joint_names[i]}:lower" for i in np.flatnonzero(x - self.lb <= tol)]
         out += [f"{joint_names[i]}:upper" for i in np.flatnonzero(self.ub - x <= tol)]
-        if self.h.size:
-            out += [self.labels[i] for i in np.flatnonzero(self.G @ x - self.h >= -tol)]
+        if self.m_in:
+            labels = self.labels
+            out += [labels[i] for i in np.flatnonzero(self.G @ x - self.h >= -tol)]
         return out

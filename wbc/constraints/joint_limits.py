@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.analysis.penalties import motion_joint_limit_weights
+from wbc.analysis.penalties import LIMIT_EPS, WEIGHT_CAP
 from wbc.constraints.base import Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
@@ -46,39 +46,54 @@ class JointLimitConstraint(Constraint):
         if not (np.isfinite(braking) and 0 < braking <= 1):
             raise ConfigError(f"{self.name}.braking = {braking!r}: expected a number in (0, 1]")
         lim = robot.limits
-        span = lim.q_max - lim.q_min
-        self.margin = np.minimum(margin, 0.25 * span)  # a margin never closes a range
         self.q_min, self.q_max = lim.q_min, lim.q_max
-        self.bounded = np.isfinite(lim.q_min) & np.isfinite(lim.q_max)
-        self.a_brake = braking * lim.acceleration
-        self.jerk = lim.jerk
+        self.index = np.flatnonzero(np.isfinite(lim.q_min) & np.isfinite(lim.q_max))
+        lo, hi = lim.q_min[self.index], lim.q_max[self.index]
+        self._lo, self._hi, self._mid, self._span2 = lo, hi, 0.5 * (lo + hi), (hi - lo) ** 2
+        margin_b = np.minimum(margin, 0.25 * (hi - lo))  # a margin never closes a range
+        self._lo_margin, self._hi_margin = lo + margin_b, hi - margin_b
+        self._eps = np.minimum(LIMIT_EPS, 0.25 * (hi - lo))
+        self._a = braking * lim.acceleration[self.index]
+        self._j = lim.jerk[self.index]
         self.weighting = weighting
         self._last_step: np.ndarray | None = None
         self._lower = np.full(robot.nv, -np.inf)
         self._upper = np.full(robot.nv, np.inf)
+        self._metric = np.ones(robot.nv)
+        self._dt = np.nan
 
-    def _brakeable(self, distance: np.ndarray, dt: float) -> np.ndarray:
-        """Largest step that ends ``distance`` (≥ 0) from the margin with a stoppable velocity."""
-        a, j = self.a_brake[self.bounded], self.jerk[self.bounded]
-        A = 1.0 / (2.0 * a * dt * dt)
-        B = 1.0 + a / (2.0 * j * dt)
-        return 2.0 * distance / (B + np.sqrt(B * B + 4.0 * A * distance))  # the positive root, cancellation-free
+    def _brakeable(self, distance: np.ndarray) -> np.ndarray:
+        """Largest step that ends ``distance`` (≥ 0) from the margin with a stoppable velocity: the positive
+        root of A u² + B u − D, written cancellation-free."""
+        return 2.0 * distance / (self._B + np.sqrt(self._B2 + self._4A * distance))
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
-        b = self.bounded
-        q = robot.q[b]
-        up = self.q_max[b] - self.margin[b] - q
-        down = q - self.q_min[b] - self.margin[b]
+        if dt != self._dt:
+            self._dt = dt
+            self._B = 1.0 + self._a / (2.0 * self._j * dt)
+            self._B2, self._4A = self._B**2, 2.0 / (self._a * dt * dt)
+        q = robot.q[self.index]
+        up = self._hi_margin - q
+        down = q - self._lo_margin
         # Inside: brakeable steps. Outside (distance < 0): the box demands the full way back, and the merge
         # with the velocity box turns it into "move back as fast as allowed".
-        self._upper[b] = np.where(up >= 0, self._brakeable(np.maximum(up, 0.0), dt), up)
-        self._lower[b] = np.where(down >= 0, -self._brakeable(np.maximum(down, 0.0), dt), -down)
+        self._upper[self.index] = np.where(up >= 0, self._brakeable(np.maximum(up, 0.0)), up)
+        self._lower[self.index] = np.where(down >= 0, -self._brakeable(np.maximum(down, 0.0)), -down)
         return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
+        """w (nv,): ``wbc.analysis.penalties.motion_joint_limit_weights`` on the bounded joints (the same
+        formula, P eq 14, on precomputed ranges: the generic function costs ~10x more per tick)."""
         if not self.weighting:
             return None
-        return motion_joint_limit_weights(robot.q, self._last_step, self.q_min, self.q_max)
+        lo, hi = self._lo, self._hi
+        q = np.clip(robot.q[self.index], lo + self._eps, hi - self._eps)
+        g = self._span2 * (2.0 * q - hi - lo) / (4.0 * ((hi - q) * (q - lo)) ** 2)
+        w = 1.0 + np.minimum(np.abs(g), WEIGHT_CAP)
+        if self._last_step is not None:
+            w = np.where(self._last_step[self.index] * (q - self._mid) >= 0.0, w, 1.0)
+        self._metric[self.index] = w
+        return self._metric
 
     def observe(self, step: np.ndarray) -> None:
         self._last_step = np.array(step, dtype=float)

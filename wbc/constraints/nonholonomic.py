@@ -30,21 +30,26 @@ class NonHolonomicBase(Constraint):
         self._ineq = np.zeros((4, robot.nv))
         self._h = np.zeros(4)
 
+        bx, by, byaw = self.base
+        half = 0.5 * self.geometry.track_width
+        # Wheel rows ±(Δs ∓ (b/2)Δψ): the yaw column is fixed, the x/y columns follow the heading.
+        self._ineq[:, byaw] = (-half, half, half, -half)
+        self._signs = np.array([1.0, 1.0, -1.0, -1.0])
+        self._zero = np.zeros(1)
+
     def yaw(self, robot: RobotModel) -> float:
         return float(robot.q[self.base[2]])
 
     def compute_qp_equalities(self, robot: RobotModel, dt: float) -> Rows:
         self._eq[0, self.base] = lateral_row(self.yaw(robot))
-        return Rows(self._eq, np.zeros(1), ("lateral",))
+        return Rows(self._eq, self._zero, ("lateral",))
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
         if not self.wheel_limits:
             return None
         yaw = self.yaw(robot)
-        half = 0.5 * self.geometry.track_width
-        forward = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-        turn = np.array([0.0, 0.0, half])
-        for k, (sign_f, sign_t) in enumerate(((1, -1), (1, 1), (-1, 1), (-1, -1))):
-            self._ineq[k, self.base] = sign_f * forward + sign_t * turn
-        self._h[:] = self.geometry.wheel_radius * self.geometry.max_wheel_speed * dt
+        bx, by, _ = self.base
+        self._ineq[:, bx] = self._signs * np.cos(yaw)
+        self._ineq[:, by] = self._signs * np.sin(yaw)
+        self._h.fill(self.geometry.wheel_radius * self.geometry.max_wheel_speed * dt)
         return Rows(self._ineq, self._h, ("wheel_left+", "wheel_right+", "wheel_left-", "wheel_right-"))

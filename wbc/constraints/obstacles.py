@@ -1,0 +1,135 @@
+"""Velocity-damper obstacle and self-collision constraint with the obstacle metric (method.md 5, 10).
+
+For every pair of ``wbc.obstacles.Scene`` (robot geom vs obstacle, and the self-collision pairs: arm vs arm,
+arm vs torso) with signed distance d < d_i (influence distance), the damper (Faverjon–Tournassoud, in the
+consistent displacement form of method.md 10) asks
+
+    ḋ·dt = (∂d/∂q) Δq ≥ −ξ·dt·(d − d_s)/(d_i − d_s),   i.e.   −(∂d/∂q) Δq ≤ ξ·dt·(d − d_s)/(d_i − d_s),
+
+with ∂d/∂q (1, nv) the scene's distance Jacobian, d_s the stop distance (m) and ξ the largest approach
+speed at d = d_i (m/s). The approach speed falls linearly to zero at d_s, so d ≥ d_s holds (a margin in
+metres, unlike mink's ``gain·(d − d_min)/dt`` row that mixes units). Below d_s the row asks for separation
+at the same rate.
+
+The jerk-limited command lags the QP, so the allowed approach is also capped by a brakeable speed: the
+approach left after the step must stop within d − d_s at deceleration ``deceleration`` (m/s²) reached at
+jerk ``jerk`` (m/s³), the same bound as the joint limits' (``JointLimitConstraint``). Without it a hand
+entering d_i fast asks for a stop the smoother cannot deliver, and the command overshoots d_s. The QP
+aims at d_s + ``lag_margin``: measured on the cup-pick table with 2 m/s hand targets, the jerk-limited
+command dips up to ~8 mm below the QP's own stop distance, so the margin keeps the command itself at d_s.
+
+Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| when joint i last moved so as to raise the
+potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric by the controller.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
+from wbc.constraints.base import Constraint, Rows
+from wbc.errors import ConfigError
+from wbc.obstacles import Scene
+from wbc.robot import RobotModel
+
+
+class ObstacleConstraint(Constraint):
+    """Damper rows for every scene pair closer than ``influence_distance``.
+
+    Args:
+        scene: the collision scene (robot geoms, obstacles, self-collision pairs); its cutoff must reach
+            ``influence_distance``.
+        influence_distance: d_i, m. stop_distance: d_s, m (0 < d_s < d_i). gain: ξ, m/s.
+        self_collision: include the scene's self-collision pairs.
+        weighting: contribute the obstacle metric; ``penalty`` holds ρ, α, β, d_min of method.md 5.
+    """
+
+    def __init__(self, scene: Scene, influence_distance: float = 0.10, stop_distance: float = 0.02,
+                 gain: float = 0.5, self_collision: bool = True, weighting: bool = True,
+                 penalty: PenaltyParameters | None = None, deceleration: float = 1.0, jerk: float = 10.0,
+                 max_approach_speed: float = 1.5, lag_margin: float = 0.01, name: str | None = None) -> None:
+        super().__init__(name)
+        if not (np.isfinite(stop_distance) and 0 <= stop_distance < influence_distance):
+            raise ConfigError(f"{self.name}: need 0 <= stop_distance ({stop_distance!r}) < influence_distance "
+                              f"({influence_distance!r}), metres")
+        if influence_distance > scene.cutoff:
+            raise ConfigError(f"{self.name}.influence_distance = {influence_distance!r} exceeds the scene's "
+                              f"cutoff {scene.cutoff} m")
+        if not (np.isfinite(gain) and gain > 0):
+            raise ConfigError(f"{self.name}.gain = {gain!r}: expected a positive speed in m/s")
+        for label, value in (("deceleration", deceleration), ("jerk", jerk)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{self.name}.{label} = {value!r}: expected a positive number")
+        self.deceleration, self.jerk = float(deceleration), float(jerk)
+        self.max_approach_speed = float(max_approach_speed)
+        if not (np.isfinite(lag_margin) and 0 <= lag_margin < influence_distance - stop_distance):
+            raise ConfigError(f"{self.name}.lag_margin = {lag_margin!r}: expected a number in "
+                              f"[0, influence_distance − stop_distance)")
+        self.lag_margin = float(lag_margin)
+        self.scene = scene
+        self.d_i, self.d_s, self.gain = float(influence_distance), float(stop_distance), float(gain)
+        self.weighting = weighting
+        self.penalty = penalty or PenaltyParameters()
+        pairs = [scene.obstacle_pairs] + ([scene.self_pairs] if self_collision else [])
+        self.pairs = np.concatenate(pairs).astype(int)
+        self._selected = np.zeros(len(scene.pairs), dtype=bool)
+        self._selected[self.pairs] = True
+        self.reset()
+        self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
+        self._h = np.zeros(max(self.pairs.size, 1))
+
+    def distances(self, robot: RobotModel):
+        """This tick's ``DistanceQuery`` (one scene query per configuration, shared with the metric)."""
+        if self._query is None or not np.array_equal(self._query_q, robot.q):
+            self._query = self.scene.query(robot.q)
+            self._query_q = robot.q.copy()
+        return self._query
+
+    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
+        query = self.distances(robot)
+        active = query.active[self._selected[query.active]]
+        d_stop = self.d_s + self.lag_margin
+        gap = query.distance[active] - d_stop
+        damper = self.gain * dt / (self.d_i - d_stop) * gap
+        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root, gap ≥ 0).
+        a, j = self.deceleration, self.jerk
+        B = 1.0 + a / (2.0 * j * dt)
+        g = np.maximum(gap, 0.0)
+        brake = 2.0 * g / (B + np.sqrt(B * B + 2.0 * g / (a * dt * dt)))
+        h = np.where(gap > 0.0, np.minimum(np.where(query.distance[active] < self.d_i, damper, np.inf), brake),
+                     damper)
+        # A pair needs a row where the damper acts or where braking could bind a fast approach.
+        keep = (query.distance[active] < self.d_i) | (brake < self.max_approach_speed * dt)
+        near = active[keep]
+        m = near.size
+        if m == 0:
+            return None
+        np.negative(query.jacobian[near], out=self._rows[:m])
+        self._h[:m] = h[keep]
+        labels = tuple(f"{a}|{b}" for a, b in (self.scene.pairs[k] for k in near))
+        return Rows(self._rows[:m], self._h[:m], labels)
+
+    def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
+        if not self.weighting:
+            return None
+        query = self.distances(robot)
+        active = query.active[self._selected[query.active]]
+        if active.size == 0:
+            return None
+        p = self.penalty
+        grad = obstacle_potential_gradient(query.distance[active], query.jacobian[active], p.rho, p.alpha,
+                                           p.beta, p.d_min)
+        return motion_obstacle_weights(grad, self._last_step)
+
+    def minimum_distance(self, robot: RobotModel) -> float:
+        """Smallest signed distance over this constraint's pairs, m (inf if none is within the cutoff)."""
+        query = self.distances(robot)
+        active = query.active[self._selected[query.active]]
+        return float(query.distance[active].min()) if active.size else float("inf")
+
+    def observe(self, step: np.ndarray) -> None:
+        self._last_step = np.array(step, dtype=float)
+
+    def reset(self) -> None:
+        self._last_step = None
+        self._query = None
