@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import central_difference, random_q
-from wbc.analysis.hessian import kinematic_hessian
+from wbc.analysis.hessian import ChainHessian, kinematic_hessian
 from wbc.robot import Chain
 
 
@@ -47,3 +47,28 @@ def test_full_hessian_includes_prismatic_base_and_zero_off_path(robot):
     assert np.all(H[off] == 0.0) and np.all(H[:, :, off] == 0.0)
     assert np.any(H[2] != 0.0)  # base yaw swings the hand
     assert np.all(H[:2] == 0.0)  # base translation changes no Jacobian column
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("chain", list(Chain))
+def test_chain_hessian_differentiates_over_the_whole_path(robot, side, chain):
+    """ChainHessian: columns of ``chain``, derivatives over every joint that moves the hand (base + hip + arm),
+    against central differences; ``angular=False`` gives the translational rows."""
+    rng = np.random.default_rng(12)
+    path = robot.chain_indices(side, Chain.BASE_HIP_ARM)
+    cols = robot.chain_indices(side, chain)
+    full, linear = ChainHessian(path, cols), ChainHessian(path, cols, angular=False)
+    for _ in range(3):
+        q0 = random_q(robot, rng)
+
+        def jac(x, q0=q0):
+            q = q0.copy()
+            q[path] = x
+            robot.update(q)
+            return robot.hand_jacobian(side, chain).copy()
+
+        H_fd = np.moveaxis(central_difference(jac, q0[path]), -1, 0)  # (p, 6, m)
+        robot.update(q0)
+        J_path = robot.jacobian(robot.hand_frame(side))[:, path]
+        np.testing.assert_allclose(full(J_path), H_fd, atol=1e-8)
+        np.testing.assert_allclose(linear(J_path), H_fd[:, :3], atol=1e-8)

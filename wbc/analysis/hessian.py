@@ -9,12 +9,46 @@ Then, for the joints of the frame's chain (totally ordered along it):
               = ω_i × a_k      if i < k
 
 Off-chain columns contribute zeros automatically. Prismatic joints enter through ω = 0. Valid only for
-LOCAL_WORLD_ALIGNED Jacobians (Pinocchio's ``getFrameKinematicHessian`` is the cross-check in the tests).
+LOCAL_WORLD_ALIGNED Jacobians; the tests check it against central differences of Pinocchio's Jacobian.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+# _SKEW maps ω (3,) to the flattened [ω]× (9,), so all cross products of a tick are one matrix product.
+_SKEW = np.zeros((3, 9))
+for _i, _j, _l, _sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
+    _SKEW[_l, 3 * _i + _j] = _sign
+
+
+class ChainHessian:
+    """H[k] = ∂J_chain/∂q_path[k], shape (p, rows, m), from the frame's LWA Jacobian over ``path`` (6, p).
+
+    ``path`` (p,) and ``chain`` (m,) are ascending velocity indices with ``chain`` ⊆ ``path``: the
+    differentiation variables are every joint that moves the frame (an upstream joint outside the chain
+    still moves the chain's columns), the columns only the chain's. ``angular=False`` returns the
+    translational rows only (rows = 3). The masks are built once, so a call costs a few microseconds.
+    """
+
+    def __init__(self, path: np.ndarray, chain: np.ndarray, angular: bool = True) -> None:
+        self.sub = np.searchsorted(path, chain)
+        self._all = self.sub.size == np.asarray(path).size
+        k = np.arange(np.asarray(path).size)[:, None, None]
+        i = np.arange(np.asarray(path).size)[None, None, :]
+        self._at_or_before = k <= i  # (p, 1, p): k ≼ i
+        self._before = (k < i).astype(float)  # k ≺ i
+        self.angular = angular
+
+    def __call__(self, J_path: np.ndarray) -> np.ndarray:
+        p = J_path.shape[1]
+        a, w = J_path[:3], J_path[3:]
+        skew = (w.T @ _SKEW).reshape(3 * p, 3)  # rows (k, r): [ω_k]×
+        w_x_a = (skew @ a).reshape(p, 3, p)  # [k, :, i] = ω_k × a_i; its (i, :, k) transpose is ω_i × a_k
+        H = np.where(self._at_or_before, w_x_a, w_x_a.transpose(2, 1, 0))
+        if self.angular:
+            H = np.concatenate((H, (skew @ w).reshape(p, 3, p) * self._before), axis=1)
+        return H if self._all else H[:, :, self.sub]
 
 
 def kinematic_hessian(J: np.ndarray) -> np.ndarray:
@@ -24,16 +58,5 @@ def kinematic_hessian(J: np.ndarray) -> np.ndarray:
     ``RobotModel.chain_indices`` or the full nv); the result is then the Hessian restricted to them.
     """
     J = np.asarray(J, dtype=float)
-    a = J[:3].T  # (n, 3) linear columns
-    w = J[3:].T  # (n, 3) angular columns
-    n = J.shape[1]
-    # cross[k, i] = ω_k × x_i, shapes (n, n, 3)
-    w_x_a = np.cross(w[:, None, :], a[None, :, :])
-    w_x_w = np.cross(w[:, None, :], w[None, :, :])
-    k_idx, i_idx = np.indices((n, n))
-    linear = np.where((k_idx <= i_idx)[..., None], w_x_a, w_x_a.transpose(1, 0, 2))  # [k, i] -> ω_i × a_k
-    angular = np.where((k_idx < i_idx)[..., None], w_x_w, 0.0)
-    H = np.empty((n, 6, n))
-    H[:, :3, :] = linear.transpose(0, 2, 1)
-    H[:, 3:, :] = angular.transpose(0, 2, 1)
-    return H
+    columns = np.arange(J.shape[1])
+    return ChainHessian(columns, columns)(J)

@@ -35,10 +35,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from wbc.analysis.hessian import ChainHessian
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Task, finite_array
-from wbc.tasks.chain_hessian import ChainHessian
 
 
 def _unit(value: object, field: str) -> np.ndarray:

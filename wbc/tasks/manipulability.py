@@ -25,11 +25,11 @@ import math
 
 import numpy as np
 
+from wbc.analysis.hessian import ChainHessian
 from wbc.analysis.manipulability import singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Task, finite_array
-from wbc.tasks.chain_hessian import ChainHessian
 
 _W_FLOOR = 1e-12
 
