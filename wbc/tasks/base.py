@@ -42,6 +42,31 @@ def finite_array(value: object, shape: tuple[int, ...], field: str) -> np.ndarra
     return arr
 
 
+def joint_weight_scale(weights: np.ndarray | None, nv: int, columns: np.ndarray, field: str) -> np.ndarray | None:
+    """W^{-1/2} over ``columns`` (k,) from frozen joint weights W = diag(weights) (nv,), each > 0 (method.md 3),
+    for tasks built on a penalised Jacobian J W^{-1/2}; None (W = I) when ``weights`` is None."""
+    if weights is None:
+        return None
+    w = finite_array(weights, (nv,), field)
+    if np.any(w <= 0.0):
+        raise InputError(f"{field} = {w.tolist()}: expected positive weights")
+    return 1.0 / np.sqrt(w[columns])
+
+
+def selection_objective(nv: int, indices: np.ndarray, e: np.ndarray, weight: float | np.ndarray, gain: float,
+                        lm_damping: float) -> Objective:
+    """The objective of a task whose Jacobian selects the joints ``indices`` (J = rows of I): JᵀWJ is
+    diagonal, so it is filled directly instead of through the (k, nv) products of the generic formula."""
+    w = np.broadcast_to(weight, e.shape)
+    d = np.zeros(nv)
+    d[indices] = w
+    c = np.zeros(nv)
+    c[indices] = gain * w * e
+    if lm_damping > 0.0:
+        d += lm_damping * float(e @ (w * e))
+    return Objective(np.diag(d), c)
+
+
 class Task(ABC):
     """Base class of every task. Subclasses implement ``compute_error`` and ``compute_jacobian``."""
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array
+from wbc.tasks.base import Objective, Task, finite_array, selection_objective
 
 
 class BaseTask(Task):
@@ -82,13 +82,5 @@ class BaseTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        # J selects three joints: JᵀWJ is diagonal, so fill it directly.
-        e = self.compute_error(robot)
-        w = np.broadcast_to(self.weight, (3,))
-        d = np.zeros(self.nv)
-        d[self.indices] = w
-        c = np.zeros(self.nv)
-        c[self.indices] = self.gain * w * e
-        if self.lm_damping > 0.0:
-            d += self.lm_damping * float(e @ (w * e))
-        return Objective(np.diag(d), c)
+        return selection_objective(self.nv, self.indices, self.compute_error(robot), self.weight, self.gain,
+                                   self.lm_damping)

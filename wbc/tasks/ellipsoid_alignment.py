@@ -38,7 +38,7 @@ import numpy as np
 from wbc.analysis.hessian import ChainHessian
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Task, finite_array
+from wbc.tasks.base import Task, finite_array, joint_weight_scale
 
 
 def _unit(value: object, field: str) -> np.ndarray:
@@ -108,13 +108,7 @@ class EllipsoidAlignmentTask(Task):
 
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each ≥ 1 (method.md 3), or None for W = I."""
-        if weights is None:
-            self._scale = None
-            return
-        w = finite_array(weights, (self.nv,), f"{self.name}.joint_weights")
-        if np.any(w <= 0.0):
-            raise InputError(f"{self.name}.joint_weights = {w.tolist()}: expected positive weights")
-        self._scale = 1.0 / np.sqrt(w[self.chain_indices])
+        self._scale = joint_weight_scale(weights, self.nv, self.chain_indices, f"{self.name}.joint_weights")
 
     def measures(self, robot: RobotModel) -> tuple[float, float]:
         """(S, ρ): the similarity index θ̂ᵀv₁ (method.md 7, of the possibly penalised ellipsoid) and ρ."""

@@ -29,7 +29,7 @@ from wbc.analysis.hessian import ChainHessian
 from wbc.analysis.manipulability import singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Task, finite_array
+from wbc.tasks.base import Task, finite_array, joint_weight_scale
 
 _W_FLOOR = 1e-12
 
@@ -76,13 +76,7 @@ class ManipulabilityTask(Task):
 
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each > 0 (method.md 3), or None for W = I."""
-        if weights is None:
-            self._scale = None
-            return
-        w = finite_array(weights, (self.nv,), f"{self.name}.joint_weights")
-        if np.any(w <= 0.0):
-            raise InputError(f"{self.name}.joint_weights = {w.tolist()}: expected positive weights")
-        self._scale = 1.0 / np.sqrt(w[self.chain_indices])
+        self._scale = joint_weight_scale(weights, self.nv, self.chain_indices, f"{self.name}.joint_weights")
 
     def manipulability(self, robot: RobotModel) -> float:
         """w = ∏σ_i(J̃) at the robot's configuration."""

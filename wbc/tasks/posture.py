@@ -14,7 +14,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array
+from wbc.tasks.base import Objective, Task, finite_array, selection_objective
 
 
 class PostureTask(Task):
@@ -61,13 +61,5 @@ class PostureTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        # J is a row selection: JᵀWJ is diagonal, so skip the (k, nv) products of the generic formula.
-        e = self.compute_error(robot)
-        w = np.broadcast_to(self.weight, e.shape)
-        d = np.zeros(self.nv)
-        d[self.indices] = w
-        c = np.zeros(self.nv)
-        c[self.indices] = self.gain * w * e
-        if self.lm_damping > 0.0:
-            d += self.lm_damping * float(e @ (w * e))
-        return Objective(np.diag(d), c)
+        return selection_objective(self.nv, self.indices, self.compute_error(robot), self.weight, self.gain,
+                                   self.lm_damping)
