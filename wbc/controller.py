@@ -18,7 +18,8 @@ infeasibility, a Ruckig error) is caught. An infeasible QP is solved again with 
 what the step box can reach (best effort, motion still smooth), then without the acceleration box (Ruckig
 still limits the command's acceleration); if that fails too the command brakes: Ruckig's jerk-limited stop
 from the current command state. Every such tick is flagged in ``diagnostics`` and counted.
-Last guard: a joint command is never moved beyond a position limit it is inside of (it is held at the limit).
+Hard limits on the command: the smoother's safety filter brakes a joint whose time-optimal stop would leave
+its position limits (``Smoother.follow``), so the Ruckig output never crosses a limit it started inside.
 
 Configuration is data: ``ControllerConfig`` (and nested configs) load from a dict or TOML, errors name the
 field. ``reset()`` returns the controller to its just-built state, so runs are repeatable and cheap.
@@ -86,9 +87,9 @@ class ObstacleConfig:
     influence_distance: float = 0.10
     stop_distance: float = 0.02
     gain: float = 0.5
-    lag_margin: float = 0.01
-    deceleration: float = 1.0
-    jerk: float = 10.0
+    lag_margin: float = 0.015
+    deceleration: float = 0.5
+    jerk: float = 5.0
     max_approach_speed: float = 1.5
     self_collision: bool = True
     weighting: bool = True
@@ -107,8 +108,9 @@ class ControllerConfig:
     metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
     velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.
     wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
-    infeasible QP with relaxed rows, then without the acceleration box, before braking. diagnostics_every: compute the expensive
-    diagnostics (extended manipulability, 64 SVDs per hand; similarity index) every N ticks, 0 = never.
+    infeasible QP with relaxed rows, then without the acceleration box, before braking.
+    diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
+    similarity index) every N ticks, 0 = never.
     chain: the hand chain of the manipulability diagnostics (method.md 11.1).
     """
 
@@ -214,8 +216,8 @@ class Controller:
             tasks' targets and weights may change between ticks too.
         dt, solver: override the config's values when given. config: ``ControllerConfig``.
 
-    Counters: ``ticks``, ``failures`` (braking ticks), ``relaxed`` (ticks solved without the acceleration
-    box), ``held`` (joint commands held at a position limit by the last guard).
+    Counters: ``ticks``, ``failures`` (braking ticks), ``relaxed`` (ticks that needed a relaxed QP),
+    ``held`` (joint-ticks braked by the smoother's position filter).
     """
 
     def __init__(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint],
@@ -246,6 +248,7 @@ class Controller:
             v, a, j = lim.velocity, lim.acceleration, lim.jerk
         self._offset = 2 if self._base is not None else 0
         self.smoother = Smoother(self.dt, v, a, j)
+        self._lower, self._upper = np.full(v.size, -np.inf), np.full(v.size, np.inf)
         self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
                      self.config.tolerance)
         self.reset()
@@ -330,8 +333,12 @@ class Controller:
         if braking:
             sm.brake()
         else:
-            sm.follow(self._to_smoother(q, step / self.dt)[1])
-        self._guard(q)
+            # Never further beyond a limit than the measured q already is (a start outside the limits).
+            qj = q[self._joints]
+            self._lower[self._offset:] = np.minimum(self._q_min, qj)
+            self._upper[self._offset:] = np.maximum(self._q_max, qj)
+            stopped = sm.follow(self._to_smoother(q, step / self.dt)[1], self._lower, self._upper)
+            self.held += int(stopped.sum())
         nv = self.robot.nv
         q_cmd, dq_cmd = np.empty(nv), np.empty(nv)
         q_cmd[self._joints] = sm.position[self._offset:]
@@ -352,17 +359,6 @@ class Controller:
         for con in self.constraints:
             con.observe(step_cmd)
         return Command(t=t + self.dt, q=q_cmd, dq=dq_cmd, wheel_speeds=wheels, braking=braking)
-
-    def _guard(self, q: np.ndarray) -> None:
-        """Hold a joint at a position limit rather than let the command cross it (a limit the measured q is
-        already beyond may not be approached further)."""
-        z = self.smoother.position[self._offset:]
-        qj = q[self._joints]
-        lo, hi = np.minimum(self._q_min, qj), np.maximum(self._q_max, qj)
-        out = np.flatnonzero((z < lo) | (z > hi))
-        if out.size:
-            self.held += out.size
-            self.smoother.hold(out + self._offset, np.clip(z[out], lo[out], hi[out]))
 
     def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
         if q is None:  # the state itself is unusable: continue from the last command (or the model's q)

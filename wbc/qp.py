@@ -127,7 +127,7 @@ class _Osqp(_Backend):
         self._l[n + m:], self._u[n + m:] = -INF, INF
         # csc data of a full pattern is column-major; P keeps the upper triangle column by column.
         self._solver.update(Px=H[self._triu], Ax=A.ravel(order="F"), q=c, l=self._l, u=self._u)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         ok = res.info.status_val == self._status_ok
         return (np.array(res.x) if ok else None), f"osqp {res.info.status}"
 

@@ -11,13 +11,19 @@ per-DoF velocity, acceleration and jerk limits; the output after dt is what is c
   swing back past the start (position steps of alternating sign from rest), so it suits slow targets only.
 - ``brake()``: the velocity interface toward zero, a time-optimal jerk-limited stop.
 
+Position limits (Ruckig's community version has none) are kept by a safety filter in ``follow``: after the
+update, the time-optimal stop from the new state is computed (one offline Ruckig trajectory, ~6 us for 17
+DoF); a DoF whose stop would leave [lower, upper] instead brakes this tick from its previous state. By
+induction (a stop that was within the limits stays so as it is followed) the command never crosses a limit
+it started inside, and velocity, acceleration and jerk stay Ruckig's, so limits hold for the command itself.
+
 Coordinates are whatever the caller chooses (the controller uses [base forward path, base yaw, joints]).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from wbc.errors import ConfigError
 
@@ -42,6 +48,16 @@ class Smoother:
         # time synchronisation would slow every joint down to the slowest one.
         inp.synchronization = Synchronization.No
         inp.target_acceleration = np.zeros(self.n)
+        # The offline stop used by the position filter.
+        self._stop = InputParameter(self.n)
+        stop = self._stop
+        stop.max_velocity, stop.max_acceleration, stop.max_jerk = self.v_max, self.a_max, self.j_max
+        stop.synchronization = Synchronization.No
+        stop.control_interface = ControlInterface.Velocity
+        stop.target_velocity = np.zeros(self.n)
+        stop.target_acceleration = np.zeros(self.n)
+        self._stop_trajectory = Trajectory(self.n)
+        self._offline = Ruckig(self.n)
         self.position = np.zeros(self.n)
         self.velocity = np.zeros(self.n)
         self.acceleration = np.zeros(self.n)
@@ -64,12 +80,36 @@ class Smoother:
         self.velocity = np.array(out.new_velocity)
         self.acceleration = np.array(out.new_acceleration)
 
-    def follow(self, target_velocity: np.ndarray) -> None:
-        """One step toward ``target_velocity`` (n,), clipped into the velocity limits."""
+    def follow(self, target_velocity: np.ndarray, lower: np.ndarray | None = None,
+               upper: np.ndarray | None = None) -> np.ndarray:
+        """One step toward ``target_velocity`` (n,), clipped into the velocity limits, keeping every DoF's
+        time-optimal stop inside [``lower``, ``upper``] (n,) (±inf: unbounded). Returns the mask (n,) of the
+        DoFs the filter made brake."""
         inp = self._input
         inp.control_interface = ControlInterface.Velocity
-        inp.target_velocity = np.clip(target_velocity, -self.v_max, self.v_max)
+        target = np.clip(target_velocity, -self.v_max, self.v_max)
+        inp.target_velocity = target
+        before = self.position, self.velocity, self.acceleration
         self._run()
+        if lower is None or upper is None:
+            return np.zeros(self.n, dtype=bool)
+        low, high = self.stop_extrema()
+        unsafe = (low < lower) | (high > upper)
+        if unsafe.any():
+            target[unsafe] = 0.0
+            inp.target_velocity = target
+            self.position, self.velocity, self.acceleration = before
+            self._run()
+        return unsafe
+
+    def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""
+        stop = self._stop
+        stop.current_position, stop.current_velocity = self.position, self.velocity
+        stop.current_acceleration = self.acceleration
+        self._offline.calculate(stop, self._stop_trajectory)
+        extrema = self._stop_trajectory.position_extrema
+        return np.array([e.min for e in extrema]), np.array([e.max for e in extrema])
 
     def track(self, target_position: np.ndarray, target_velocity: np.ndarray) -> None:
         """One step toward the state (``target_position``, ``target_velocity``), both (n,)."""
@@ -82,9 +122,3 @@ class Smoother:
     def brake(self) -> None:
         """One step of a jerk-limited stop (velocity and acceleration toward zero)."""
         self.follow(np.zeros(self.n))
-
-    def hold(self, index: np.ndarray, position: np.ndarray) -> None:
-        """Put DoFs ``index`` at rest at ``position`` (the controller's last guard at a hard limit)."""
-        self.position[index] = position
-        self.velocity[index] = 0.0
-        self.acceleration[index] = 0.0

@@ -6,6 +6,5 @@ from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.constraints.obstacles import ObstacleConstraint
 from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 
-__all__ = ["AccelerationLimit", "Bounds", "Constraint", "JointLimitConstraint", "NonHolonomicBase", "ObstacleConstraint",
-           "Rows",
-           "VelocityLimit"]
+__all__ = ["AccelerationLimit", "Bounds", "Constraint", "JointLimitConstraint", "NonHolonomicBase",
+           "ObstacleConstraint", "Rows", "VelocityLimit"]

@@ -4,7 +4,10 @@ Bounds: the step Δq (nv,) keeps q + Δq inside [q_min + margin, q_max − margi
 velocity v = Δq/dt left after the step must stop before the margin with deceleration a_b = ``braking``·a_max
 reached at the jerk limit j, a stopping distance v²/(2a_b) + v·a_b/(2j). So the jerk-limited Ruckig command
 that follows the QP never overshoots the limit (its remaining lag is absorbed by the margin). For a distance
-D to the margin this gives the largest step u with u²/(2 a_b dt²) + (1 + a_b/(2 j dt))·u = D.
+D to the margin this gives the largest step u with u²/(2 a_b dt²) + (1 + t_r/dt)·u = D, where the reaction
+time t_r = (a_b/2 + a₀⁺)/j also covers the time the jerk limit needs to undo a current acceleration a₀⁺
+toward the limit (from the last two commanded steps), and D is reduced by the speed that acceleration still
+adds meanwhile, (a₀⁺)²/(2j), times the stopping time.
 
 A start outside the limits (D < 0) gives a box that lies beyond the current position; the QP's box merge
 (``Bounds.priority``) then clips it to the velocity and acceleration boxes, so the QP stays feasible and the
@@ -56,29 +59,33 @@ class JointLimitConstraint(Constraint):
         self._a = braking * lim.acceleration[self.index]
         self._j = lim.jerk[self.index]
         self.weighting = weighting
-        self._last_step: np.ndarray | None = None
+        self.reset()
         self._lower = np.full(robot.nv, -np.inf)
         self._upper = np.full(robot.nv, np.inf)
         self._metric = np.ones(robot.nv)
-        self._dt = np.nan
 
-    def _brakeable(self, distance: np.ndarray) -> np.ndarray:
+    def _brakeable(self, distance: np.ndarray, toward_acc: np.ndarray, dt: float) -> np.ndarray:
         """Largest step that ends ``distance`` (≥ 0) from the margin with a stoppable velocity: the positive
         root of A u² + B u − D, written cancellation-free."""
-        return 2.0 * distance / (self._B + np.sqrt(self._B2 + self._4A * distance))
+        a, j = self._a, self._j
+        B = 1.0 + (0.5 * a + toward_acc) / (j * dt)
+        gained = toward_acc**2 / (2.0 * j)  # speed still added while the acceleration is undone
+        D = np.maximum(distance - gained * (gained / a + (0.5 * a + toward_acc) / j), 0.0)
+        return 2.0 * D / (B + np.sqrt(B * B + 2.0 * D / (a * dt * dt)))
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
-        if dt != self._dt:
-            self._dt = dt
-            self._B = 1.0 + self._a / (2.0 * self._j * dt)
-            self._B2, self._4A = self._B**2, 2.0 / (self._a * dt * dt)
         q = robot.q[self.index]
         up = self._hi_margin - q
         down = q - self._lo_margin
+        acc = np.zeros(self.index.size)
+        if self._steps is not None:
+            acc = (self._steps[1] - self._steps[0])[self.index] / (dt * dt)
         # Inside: brakeable steps. Outside (distance < 0): the box demands the full way back, and the merge
         # with the velocity box turns it into "move back as fast as allowed".
-        self._upper[self.index] = np.where(up >= 0, self._brakeable(np.maximum(up, 0.0)), up)
-        self._lower[self.index] = np.where(down >= 0, -self._brakeable(np.maximum(down, 0.0)), -down)
+        self._upper[self.index] = np.where(up >= 0, self._brakeable(np.maximum(up, 0.0), np.maximum(acc, 0.0), dt),
+                                           up)
+        self._lower[self.index] = np.where(down >= 0, -self._brakeable(np.maximum(down, 0.0),
+                                                                       np.maximum(-acc, 0.0), dt), -down)
         return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
@@ -97,6 +104,8 @@ class JointLimitConstraint(Constraint):
 
     def observe(self, step: np.ndarray) -> None:
         self._last_step = np.array(step, dtype=float)
+        self._steps = (self._last_step if self._steps is None else self._steps[1], self._last_step)
 
     def reset(self) -> None:
         self._last_step = None
+        self._steps: tuple[np.ndarray, np.ndarray] | None = None

@@ -30,7 +30,7 @@ class NonHolonomicBase(Constraint):
         self._ineq = np.zeros((4, robot.nv))
         self._h = np.zeros(4)
 
-        bx, by, byaw = self.base
+        byaw = self.base[2]
         half = 0.5 * self.geometry.track_width
         # Wheel rows ±(Δs ∓ (b/2)Δψ): the yaw column is fixed, the x/y columns follow the heading.
         self._ineq[:, byaw] = (-half, half, half, -half)

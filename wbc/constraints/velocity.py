@@ -44,7 +44,7 @@ class AccelerationLimit(Constraint):
     bound. Both boxes are relaxable: the fallback solve drops them (Ruckig still limits the command).
     """
 
-    def __init__(self, robot: RobotModel, scale: float = 1.0, jerk: bool = True, name: str | None = None) -> None:
+    def __init__(self, robot: RobotModel, scale: float = 1.0, jerk: bool = False, name: str | None = None) -> None:
         super().__init__(name)
         scale = _scale(scale, f"{self.name}.scale")
         self.a_max = scale * robot.limits.acceleration
