@@ -409,7 +409,7 @@ class Controller:
             side = getattr(task, "side", None)
             if direction is None or side not in ("left", "right"):
                 continue
-            axis = major_axis(robot.jacobian(robot.hand_frame(side))[:3], direction)
+            axis = major_axis(robot.hand_jacobian(side, self.config.chain)[:3], direction)
             similarity[task.name] = {"S": similarity_index(direction, axis.direction),
                                      "anisotropy": axis.anisotropy, "tie": axis.tie}
         if similarity:
