@@ -102,7 +102,8 @@ class _Osqp(_Backend):
         import osqp
         from scipy import sparse
 
-        self._capacity = max(rows, 2 * self._capacity, 8)
+        if rows > self._capacity:
+            self._capacity = max(rows, 2 * self._capacity, 8)
         n, cap = self.nv, self._capacity
         self._P = sparse.csc_matrix(np.triu(np.ones((n, n))))
         self._A_dense = np.zeros((n + cap, n))
@@ -129,6 +130,8 @@ class _Osqp(_Backend):
         self._solver.update(Px=H[self._triu], Ax=A.ravel(order="F"), q=c, l=self._l, u=self._u)
         res = self._solver.solve(raise_error=False)
         ok = res.info.status_val == self._status_ok
+        if not ok:  # a failed solve leaves a poisoned state (huge duals, rho): set up afresh next time
+            self._solver = None
         return (np.array(res.x) if ok else None), f"osqp {res.info.status}"
 
 
@@ -309,7 +312,7 @@ class QP:
         elif relax == "rows" and m_in:
             G = C[:m_in]
             reach = np.minimum(G * self.lb, G * self.ub).sum(axis=1)
-            np.maximum(up[:m_in], reach + 1e-9, out=up[:m_in])
+            np.maximum(up[:m_in], reach + 1e-7, out=up[:m_in])  # a little slack: not a degenerate corner
         for r in eq:
             n = r.vector.size
             C[k:k + n] = r.matrix

@@ -1,0 +1,127 @@
+"""QP assembly and solvers: every solver against daqp on random QPs of this problem's size, the box merge,
+failures reported rather than raised, violation within the 1e-6 tolerance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.errors import ConfigError
+from wbc.qp import INF, QP, SOLVERS, make_backend, merge_bounds
+from wbc.tasks.base import Objective, Task
+
+NV = 18
+
+
+def random_problem(rng: np.random.Generator, m_in: int = 12, m_eq: int = 1):
+    """A feasible QP of the controller's size and scale: steps ~1e-2, H from a few task rows + ε I."""
+    J = rng.standard_normal((9, NV))
+    H = J.T @ J + 1e-3 * np.eye(NV)
+    c = 1e-2 * rng.standard_normal(NV)
+    x0 = rng.uniform(-0.01, 0.01, NV)  # a feasible point
+    lb, ub = x0 - rng.uniform(0, 0.02, NV), x0 + rng.uniform(0, 0.02, NV)
+    lb[:2], ub[:2] = -INF, INF  # unbounded base slides
+    G = rng.standard_normal((m_in, NV))
+    h = G @ x0 + rng.uniform(0, 0.005, m_in)
+    A = rng.standard_normal((m_eq, NV))
+    b = A @ x0
+    C = np.vstack([G, A])
+    return H, c, lb, ub, C, np.r_[np.full(m_in, -INF), b], np.r_[h, b], m_eq
+
+
+def violation(x, lb, ub, C, lo, up):
+    r = C @ x
+    return max(0.0, np.max(lb - x), np.max(x - ub), np.max(r - up), np.max(lo - r))
+
+
+@pytest.mark.parametrize("solver", [s for s in SOLVERS if s != "daqp"])
+def test_solvers_match_daqp_on_random_problems(solver):
+    rng = np.random.default_rng(7)
+    reference, backend = make_backend("daqp", NV), make_backend(solver, NV)
+    for trial in range(40):
+        m_in = int(rng.integers(0, 30))
+        problem = random_problem(rng, m_in=m_in)
+        x_ref, status_ref = reference.solve(*problem)
+        x, status = backend.solve(*problem)  # the same workspace, reused across sizes
+        assert x_ref is not None, status_ref
+        assert x is not None, f"trial {trial}: {status}"
+        assert np.max(np.abs(x - x_ref)) < 1e-6, f"trial {trial}: {solver} differs from daqp"
+        assert violation(x, *problem[2:7]) < 1e-6
+
+
+def test_merge_bounds_prefers_lower_priorities_and_is_never_empty():
+    velocity = Bounds(np.full(3, -0.01), np.full(3, 0.01), priority=0)
+    position = Bounds(np.array([0.05, -0.005, -1.0]), np.array([0.2, 0.002, -0.5]), priority=2)
+    lb, ub = merge_bounds([position, velocity], 3)
+    np.testing.assert_array_equal(lb, [0.01, -0.005, -0.01])  # outside: collapse to the velocity edge
+    np.testing.assert_array_equal(ub, [0.01, 0.002, -0.01])
+    assert np.all(lb <= ub)
+
+
+class Target(Task):
+    """‖Δq − t‖²: a minimal task for the QP tests."""
+
+    def __init__(self, target: np.ndarray) -> None:
+        super().__init__()
+        self.target = target
+
+    def compute_error(self, robot):
+        return -self.target
+
+    def compute_jacobian(self, robot):
+        return np.eye(self.target.size)
+
+    def compute_qp_objective(self, robot) -> Objective:
+        return Objective(np.eye(self.target.size), -self.target)
+
+
+class Box(Constraint):
+    def __init__(self, lower, upper, rows=None, relaxable=False):
+        super().__init__()
+        self.bounds, self.rows = Bounds(lower, upper, relaxable=relaxable), rows
+
+    def compute_bounds(self, robot, dt):
+        return self.bounds
+
+    def compute_qp_inequalities(self, robot, dt):
+        return self.rows
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_build_and_solve_respect_bounds_rows_and_metric(solver):
+    qp = QP(4, solver, regularization=1e-3)
+    rows = Rows(np.array([[1.0, 1.0, 0.0, 0.0]]), np.array([0.01]), ("sum",))
+    qp.build(None, [Target(np.array([0.02, 0.02, -0.5, 0.0]))], [Box(np.full(4, -0.1), np.full(4, 0.1), rows)], 0.01)
+    result = qp.solve()
+    assert result.ok and result.violation <= 1e-6
+    np.testing.assert_allclose(result.x[:2], [0.005, 0.005], atol=1e-6)
+    assert result.x[2] == pytest.approx(-0.1, abs=1e-9)  # at its bound
+    assert set(qp.active(result.x, "abcd")) == {"c:lower", "sum"}
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_problem_is_reported_not_raised(solver):
+    qp = QP(2, solver)
+    rows = Rows(np.array([[1.0, 0.0]]), np.array([-1.0]))  # x0 <= -1 against x0 >= -0.1
+    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01)
+    result = qp.solve()
+    assert not result.ok and np.all(result.x == 0.0)
+    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01, relax="rows")
+    relaxed = qp.solve()
+    assert relaxed.ok and relaxed.x[0] == pytest.approx(-0.1, abs=1e-6)  # the best the box allows
+
+
+def test_relax_bounds_drops_only_relaxable_boxes():
+    qp = QP(2)
+    keep = Box(np.full(2, -0.1), np.full(2, 0.1))
+    drop = Box(np.full(2, 0.05), np.full(2, 0.06), relaxable=True)
+    qp.build(None, [Target(np.zeros(2))], [keep, drop], 0.01, relax="bounds")
+    np.testing.assert_array_equal(qp.lb, [-0.1, -0.1])
+
+
+def test_unknown_solver_and_bad_settings_name_the_field():
+    with pytest.raises(ConfigError, match="solver = 'quadprog'"):
+        QP(3, "quadprog")
+    with pytest.raises(ConfigError, match="regularization"):
+        QP(3, regularization=0.0)
