@@ -1,0 +1,66 @@
+"""Ruckig smoother: moving targets tracked without stop-and-go, limits held, braking, the position filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wbc.errors import ConfigError
+from wbc.smoothing import Smoother
+
+DT = 0.01
+V, A, J = np.array([2.0, 1.0]), np.array([8.0, 4.0]), np.array([80.0, 40.0])
+
+
+def test_moving_target_is_followed_without_stop_and_go():
+    sm = Smoother(DT, V, A, J)
+    sm.reset(np.zeros(2))
+    speeds = []
+    for k in range(300):
+        target = np.array([1.0, 0.5]) * (0.6 + 0.3 * np.sin(0.02 * k))  # a target velocity that changes every tick
+        sm.follow(target)
+        speeds.append(sm.velocity.copy())
+    speeds = np.array(speeds)
+    wanted = np.array([1.0, 0.5]) * (0.6 + 0.3 * np.sin(0.02 * np.arange(300)))[:, None]
+    assert np.max(np.abs(speeds[30:] - wanted[30:])) < 0.01  # tracking after the jerk-limited start
+    assert np.all(speeds[30:] > 0.1)  # no stop-and-go while the target moves
+    steps = np.diff(speeds, axis=0) / DT
+    assert np.all(np.abs(steps) <= A + 1e-9) and np.all(np.abs(speeds) <= V + 1e-12)
+
+
+def test_track_reaches_a_fixed_target_state():
+    sm = Smoother(DT, V, A, J)
+    sm.reset(np.zeros(2))
+    for _ in range(200):
+        sm.track(np.array([0.3, -0.2]), np.zeros(2))
+    np.testing.assert_allclose(sm.position, [0.3, -0.2], atol=1e-9)
+
+
+def test_brake_stops_within_limits():
+    sm = Smoother(DT, V, A, J)
+    sm.reset(np.zeros(2), np.array([1.5, -0.8]))
+    previous = sm.velocity.copy()
+    for _ in range(100):
+        sm.brake()
+        assert np.all(np.abs(sm.velocity - previous) <= A * DT + 1e-9)
+        previous = sm.velocity.copy()
+    assert np.all(np.abs(sm.velocity) < 1e-9)
+
+
+def test_position_filter_keeps_the_stop_inside_the_limits():
+    sm = Smoother(DT, V, A, J)
+    sm.reset(np.zeros(2))
+    lower, upper = np.array([-np.inf, -0.1]), np.array([0.2, np.inf])
+    braked = 0
+    for _ in range(300):  # push both DoFs toward a limit at full speed
+        braked += sm.follow(np.array([2.0, -1.0]), lower, upper).sum()
+        assert sm.position[0] <= 0.2 + 1e-12 and sm.position[1] >= -0.1 - 1e-12
+        low, high = sm.stop_extrema()
+        assert high[0] <= 0.2 + 1e-9 and low[1] >= -0.1 - 1e-9
+    assert braked > 0
+    assert sm.position[0] == pytest.approx(0.2, abs=2e-3) and sm.position[1] == pytest.approx(-0.1, abs=2e-3)
+
+
+def test_bad_limits_are_rejected():
+    with pytest.raises(ConfigError, match="jerk"):
+        Smoother(DT, V, A, np.array([80.0, 0.0]))
