@@ -1,0 +1,67 @@
+"""JointLimitConstraint: brakeable bounds, a feasible way back from outside, the Chan–Dubey metric."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import random_q
+from wbc.analysis.penalties import motion_joint_limit_weights
+from wbc.constraints.joint_limits import JointLimitConstraint
+from wbc.constraints.velocity import VelocityLimit
+from wbc.errors import ConfigError
+from wbc.qp import merge_bounds
+
+DT = 0.01
+
+
+def test_bounds_keep_the_step_inside_the_margin_and_brakeable(robot):
+    con = JointLimitConstraint(robot, margin=0.01, braking=0.5)
+    rng = np.random.default_rng(0)
+    b = con.index
+    for _ in range(50):
+        q = random_q(robot, rng, margin=0.02)
+        robot.update(q)
+        bounds = con.compute_bounds(robot, DT)
+        upper, lower = bounds.upper[b], bounds.lower[b]
+        room_up = robot.limits.q_max[b] - 0.01 - q[b]
+        room_down = q[b] - robot.limits.q_min[b] - 0.01
+        assert np.all(0 <= upper) and np.all(upper <= room_up) and np.all(-lower <= room_down)
+        # the velocity left after the largest step still stops in the remaining room at a_b
+        a = 0.5 * robot.limits.acceleration[b]
+        v = upper / DT
+        assert np.all(v**2 / (2 * a) <= room_up - upper + 1e-12)
+    assert np.all(np.isinf(bounds.upper[robot.group_indices["base"]]))
+
+
+def test_start_outside_the_limits_moves_back_at_the_velocity_limit(robot):
+    con, vel = JointLimitConstraint(robot), VelocityLimit(robot)
+    q = robot.q_home.copy()
+    j = robot.indices(["left_elbow_pitch"])[0]
+    q[j] = robot.limits.q_max[j] + 0.2
+    robot.update(q)
+    lb, ub = merge_bounds([con.compute_bounds(robot, DT), vel.compute_bounds(robot, DT)], robot.nv)
+    assert np.all(lb <= ub)
+    assert ub[j] == pytest.approx(-robot.limits.velocity[j] * DT) and lb[j] == ub[j]
+
+
+def test_metric_is_the_chan_dubey_weight(robot):
+    con = JointLimitConstraint(robot)
+    rng = np.random.default_rng(1)
+    lim = robot.limits
+    for step in (None, rng.normal(size=robot.nv)):
+        if step is not None:
+            con.observe(step)
+        q = random_q(robot, rng, margin=0.001)
+        robot.update(q)
+        expected = motion_joint_limit_weights(q, step, lim.q_min, lim.q_max)
+        np.testing.assert_allclose(con.compute_metric(robot, DT), expected, rtol=1e-12)
+    con.reset()
+    assert JointLimitConstraint(robot, weighting=False).compute_metric(robot, DT) is None
+
+
+def test_bad_parameters_name_the_field(robot):
+    with pytest.raises(ConfigError, match="margin"):
+        JointLimitConstraint(robot, margin=-1.0)
+    with pytest.raises(ConfigError, match="braking"):
+        JointLimitConstraint(robot, braking=0.0)
