@@ -27,6 +27,7 @@ field. ``reset()`` returns the controller to its just-built state, so runs are r
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import typing
@@ -273,12 +274,16 @@ class Controller:
             con.observe(dq * self.dt)
 
     def _to_smoother(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) (n,) in smoother coordinates [s, ψ, joints] of q, dq (nv,); fresh arrays."""
         if self._base is None:
             return q.copy(), dq.copy()
         bx, by, byaw = self._base
-        yaw = q[byaw]
-        forward = np.cos(yaw) * dq[bx] + np.sin(yaw) * dq[by]
-        return (np.r_[self._path, yaw, q[self._joints]], np.r_[forward, dq[byaw], dq[self._joints]])
+        yaw = float(q[byaw])
+        z, v = np.empty(self.smoother.n), np.empty(self.smoother.n)
+        z[0], z[1] = self._path, yaw
+        v[0], v[1] = math.cos(yaw) * dq[bx] + math.sin(yaw) * dq[by], dq[byaw]
+        z[2:], v[2:] = q[self._joints], dq[self._joints]
+        return z, v
 
     # -- the tick ----------------------------------------------------------------------------------
 
@@ -329,7 +334,7 @@ class Controller:
     def _command(self, q: np.ndarray, step: np.ndarray, t: float, braking: bool) -> Command:
         """Smooth the step (or brake if ``braking``) and build the command; tells the constraints."""
         sm = self.smoother
-        yaw_before = sm.position[1] if self._base is not None else 0.0
+        yaw_before = float(sm.position[1]) if self._base is not None else 0.0
         if braking:
             sm.brake()
         else:
@@ -348,12 +353,13 @@ class Controller:
             bx, by, byaw = self._base
             ds = sm.position[0] - self._path
             self._path = sm.position[0]
-            yaw, mid = sm.position[1], 0.5 * (yaw_before + sm.position[1])
-            q_cmd[bx] = q[bx] + ds * np.cos(mid)
-            q_cmd[by] = q[by] + ds * np.sin(mid)
+            yaw = float(sm.position[1])
+            mid = 0.5 * (yaw_before + yaw)
+            q_cmd[bx] = q[bx] + ds * math.cos(mid)
+            q_cmd[by] = q[by] + ds * math.sin(mid)
             q_cmd[byaw] = yaw
-            forward, yaw_rate = sm.velocity[0], sm.velocity[1]
-            dq_cmd[bx], dq_cmd[by], dq_cmd[byaw] = forward * np.cos(yaw), forward * np.sin(yaw), yaw_rate
+            forward, yaw_rate = float(sm.velocity[0]), float(sm.velocity[1])
+            dq_cmd[bx], dq_cmd[by], dq_cmd[byaw] = forward * math.cos(yaw), forward * math.sin(yaw), yaw_rate
             wheels = wheel_speeds(forward, yaw_rate, self.robot.description.base)
         step_cmd = dq_cmd * self.dt
         for con in self.constraints:

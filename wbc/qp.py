@@ -222,6 +222,7 @@ class QP:
         self.c = np.zeros(nv)
         self.metric = np.ones(nv)
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        self._lb_solver, self._ub_solver = np.full(nv, -INF), np.full(nv, INF)
         self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
         self.m_in = self.m_eq = 0
         self._row_labels: list[tuple[str, ...]] = []
@@ -289,6 +290,8 @@ class QP:
         np.minimum(metric, self.metric_cap, out=metric)
         H[self._diag] += self.regularization * metric
         self.lb, self.ub = merge_bounds(bounds, self.nv)
+        self._lb_solver = np.maximum(self.lb, -INF)  # what the solvers read as unbounded
+        self._ub_solver = np.minimum(self.ub, INF)
         self._stack(ineq, eq, relax)
 
     def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
@@ -325,16 +328,16 @@ class QP:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
         start = time.perf_counter()
         m = self.m_in + self.m_eq
-        lb, ub = np.maximum(self.lb, -INF), np.minimum(self.ub, INF)
         try:
-            x, status = self._backend.solve(self.H, self.c, lb, ub, self._C[:m], self._lo[:m], self._up[:m],
-                                            self.m_eq)
+            x, status = self._backend.solve(self.H, self.c, self._lb_solver, self._ub_solver, self._C[:m],
+                                            self._lo[:m], self._up[:m], self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
         if x is None or x.shape != (self.nv,) or not np.all(np.isfinite(x)):
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
-        np.clip(x, self.lb, self.ub, out=x)  # exact on the box; iterative solvers may sit 1e-9 outside
+        # exact on the box; iterative solvers may sit 1e-9 outside
+        np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
         violation = self.violation(x)
         if violation > self.tolerance:
             return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)

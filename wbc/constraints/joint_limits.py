@@ -51,41 +51,61 @@ class JointLimitConstraint(Constraint):
         lim = robot.limits
         self.q_min, self.q_max = lim.q_min, lim.q_max
         self.index = np.flatnonzero(np.isfinite(lim.q_min) & np.isfinite(lim.q_max))
+        n = self.index.size
         lo, hi = lim.q_min[self.index], lim.q_max[self.index]
         self._lo, self._hi, self._mid, self._span2 = lo, hi, 0.5 * (lo + hi), (hi - lo) ** 2
         margin_b = np.minimum(margin, 0.25 * (hi - lo))  # a margin never closes a range
         self._lo_margin, self._hi_margin = lo + margin_b, hi - margin_b
-        self._eps = np.minimum(LIMIT_EPS, 0.25 * (hi - lo))
-        self._a = braking * lim.acceleration[self.index]
-        self._j = lim.jerk[self.index]
+        eps = np.minimum(LIMIT_EPS, 0.25 * (hi - lo))
+        self._lo_eps, self._hi_eps = lo + eps, hi - eps
+        # Both sides stacked, (2n,): [distance to the upper margin; distance to the lower margin].
+        a = np.tile(braking * lim.acceleration[self.index], 2)
+        j = np.tile(lim.jerk[self.index], 2)
+        self._a, self._j = a, j
+        self._half_a = 0.5 * a
+        self._inv_2j = 1.0 / (2.0 * j)
+        self._inv_a = 1.0 / a
+        self._inv_j = 1.0 / j
+        self._room = np.empty(2 * n)
+        self._toward = np.zeros(2 * n)
+        self._zeros = np.zeros(2 * n)
+        self._dt = np.nan
         self.weighting = weighting
         self.reset()
         self._lower = np.full(robot.nv, -np.inf)
         self._upper = np.full(robot.nv, np.inf)
         self._metric = np.ones(robot.nv)
 
-    def _brakeable(self, distance: np.ndarray, toward_acc: np.ndarray, dt: float) -> np.ndarray:
-        """Largest step that ends ``distance`` (≥ 0) from the margin with a stoppable velocity: the positive
-        root of A u² + B u − D, written cancellation-free."""
-        a, j = self._a, self._j
-        B = 1.0 + (0.5 * a + toward_acc) / (j * dt)
-        gained = toward_acc**2 / (2.0 * j)  # speed still added while the acceleration is undone
-        D = np.maximum(distance - gained * (gained / a + (0.5 * a + toward_acc) / j), 0.0)
-        return 2.0 * D / (B + np.sqrt(B * B + 2.0 * D / (a * dt * dt)))
+    def _set_dt(self, dt: float) -> None:
+        self._dt = dt
+        self._B0 = 1.0 + self._half_a / (self._j * dt)  # B at zero acceleration
+        self._B1 = 1.0 / (self._j * dt)                 # ∂B/∂a₀
+        self._k = 2.0 / (self._a * dt * dt)
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
+        if dt != self._dt:
+            self._set_dt(dt)
+        n = self.index.size
         q = robot.q[self.index]
-        up = self._hi_margin - q
-        down = q - self._lo_margin
-        acc = np.zeros(self.index.size)
-        if self._steps is not None:
-            acc = (self._steps[1] - self._steps[0])[self.index] / (dt * dt)
-        # Inside: brakeable steps. Outside (distance < 0): the box demands the full way back, and the merge
-        # with the velocity box turns it into "move back as fast as allowed".
-        self._upper[self.index] = np.where(up >= 0, self._brakeable(np.maximum(up, 0.0), np.maximum(acc, 0.0), dt),
-                                           up)
-        self._lower[self.index] = np.where(down >= 0, -self._brakeable(np.maximum(down, 0.0),
-                                                                       np.maximum(-acc, 0.0), dt), -down)
+        room, toward = self._room, self._toward
+        np.subtract(self._hi_margin, q, out=room[:n])
+        np.subtract(q, self._lo_margin, out=room[n:])
+        inside = np.maximum(room, self._zeros)
+        if self._steps is None:
+            B, D = self._B0, inside
+        else:
+            acc = (self._steps[1][self.index] - self._steps[0][self.index]) / (dt * dt)
+            np.maximum(acc, 0.0, out=toward[:n])
+            np.maximum(-acc, 0.0, out=toward[n:])
+            B = self._B0 + self._B1 * toward
+            gained = toward * toward * self._inv_2j  # speed still added while the acceleration is undone
+            D = np.maximum(inside - gained * (gained * self._inv_a + (self._half_a + toward) * self._inv_j),
+                           self._zeros)
+        # Brakeable step (the positive root, cancellation-free) inside; outside (room < 0) the full way back,
+        # which the merge with the velocity box turns into "move back as fast as allowed".
+        step = 2.0 * D / (B + np.sqrt(B * B + self._k * D)) + np.minimum(room, self._zeros)
+        self._upper[self.index] = step[:n]
+        self._lower[self.index] = -step[n:]
         return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
@@ -94,11 +114,11 @@ class JointLimitConstraint(Constraint):
         if not self.weighting:
             return None
         lo, hi = self._lo, self._hi
-        q = np.clip(robot.q[self.index], lo + self._eps, hi - self._eps)
+        q = np.minimum(np.maximum(robot.q[self.index], self._lo_eps), self._hi_eps)
         g = self._span2 * (2.0 * q - hi - lo) / (4.0 * ((hi - q) * (q - lo)) ** 2)
         w = 1.0 + np.minimum(np.abs(g), WEIGHT_CAP)
         if self._last_step is not None:
-            w = np.where(self._last_step[self.index] * (q - self._mid) >= 0.0, w, 1.0)
+            w[self._last_step[self.index] * (q - self._mid) < 0.0] = 1.0
         self._metric[self.index] = w
         return self._metric
 

@@ -75,6 +75,7 @@ class ObstacleConstraint(Constraint):
         self._selected = np.zeros(len(scene.pairs), dtype=bool)
         self._selected[self.pairs] = True
         self.reset()
+        self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)
         self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
         self._h = np.zeros(max(self.pairs.size, 1))
 
@@ -88,26 +89,29 @@ class ObstacleConstraint(Constraint):
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
         query = self.distances(robot)
         active = query.active[self._selected[query.active]]
+        if active.size == 0:
+            return None
+        d = query.distance[active]
         d_stop = self.d_s + self.lag_margin
-        gap = query.distance[active] - d_stop
-        damper = self.gain * dt / (self.d_i - d_stop) * gap
-        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root, gap ≥ 0).
+        gap = d - d_stop
+        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root; 0 for gap ≤ 0).
         a, j = self.deceleration, self.jerk
         B = 1.0 + a / (2.0 * j * dt)
         g = np.maximum(gap, 0.0)
-        brake = 2.0 * g / (B + np.sqrt(B * B + 2.0 * g / (a * dt * dt)))
-        h = np.where(gap > 0.0, np.minimum(np.where(query.distance[active] < self.d_i, damper, np.inf), brake),
-                     damper)
+        brake = 2.0 * g / (B + np.sqrt(B * B + (2.0 / (a * dt * dt)) * g))
+        damper = (self.gain * dt / (self.d_i - d_stop)) * gap  # negative below d_stop: separate
+        outside = d >= self.d_i
+        damper[outside] = np.inf
+        h = np.minimum(brake, damper)
         # A pair needs a row where the damper acts or where braking could bind a fast approach.
-        keep = (query.distance[active] < self.d_i) | (brake < self.max_approach_speed * dt)
+        keep = ~outside | (brake < self.max_approach_speed * dt)
         near = active[keep]
         m = near.size
         if m == 0:
             return None
         np.negative(query.jacobian[near], out=self._rows[:m])
         self._h[:m] = h[keep]
-        labels = tuple(f"{a}|{b}" for a, b in (self.scene.pairs[k] for k in near))
-        return Rows(self._rows[:m], self._h[:m], labels)
+        return Rows(self._rows[:m], self._h[:m], tuple(self._labels[near]))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         if not self.weighting:
