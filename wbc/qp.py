@@ -182,8 +182,11 @@ def make_backend(name: str, nv: int) -> _Backend:
 def merge_bounds(bounds: Sequence[Bounds], nv: int) -> tuple[np.ndarray, np.ndarray]:
     """Intersect boxes in ascending ``priority``; a disjoint box collapses to the nearest point of the
     intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty."""
-    lo, hi = np.full(nv, -np.inf), np.full(nv, np.inf)
-    for b in sorted(bounds, key=_priority):
+    if not bounds:
+        return np.full(nv, -np.inf), np.full(nv, np.inf)
+    ordered = sorted(bounds, key=_priority)
+    lo, hi = ordered[0].lower.copy(), ordered[0].upper.copy()
+    for b in ordered[1:]:
         new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
         empty = new_lo > new_hi
         if empty.any():
@@ -345,12 +348,14 @@ class QP:
 
     def violation(self, x: np.ndarray) -> float:
         """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
-        v = max(0.0, float(np.max(self.lb - x)), float(np.max(x - self.ub)))
+        v = max(0.0, (self.lb - x).max(), (x - self.ub).max())
         m = self.m_in + self.m_eq
         if m:
-            r = self._C[:m] @ x
-            v = max(v, float(np.max(r - self._up[:m])), float(np.max(self._lo[:m] - r)))
-        return v
+            excess = self._C[:m] @ x - self._up[:m]  # r − h; r − b for the equalities
+            v = max(v, excess.max())
+            if self.m_eq:
+                v = max(v, -excess[self.m_in:].min())  # b − r
+        return float(v)
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
         """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""
