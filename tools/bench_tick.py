@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from pathlib import Path
 
 import mink
@@ -120,7 +121,7 @@ def theirs(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, 
                                      collision_detection_distance=0.1),
     ]
     hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
-    times, closest = [], np.inf
+    times, closest, failures = [], np.inf, 0
     for k in range(ticks):
         goal_l, goal_r = targets(start_l.translation(), start_r.translation(), k, dt)
         if push:
@@ -129,12 +130,18 @@ def theirs(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, 
         right.set_target(mink.SE3.from_rotation_and_translation(start_r.rotation(), goal_r))
         begin = time.perf_counter()
         configuration.update()
-        v = mink.solve_ik(configuration, [left, right, posture], dt, solver, damping=1e-3, limits=limits)
+        try:
+            v = mink.solve_ik(configuration, [left, right, posture], dt, solver, damping=1e-3, limits=limits)
+        except mink.NoSolutionFound:  # proxqp calls some feasible problems infeasible (pitfalls.md)
+            failures += 1
+            v = np.zeros(model.nv)
         configuration.integrate_inplace(v, dt)
         times.append(time.perf_counter() - begin)
         if push:
             query = scene.query(configuration.q.copy())
             closest = min(closest, float(np.min(query.distance[hands])))
+    if failures:
+        print(f"  (mink with {solver}: {failures} of {ticks} solves failed)")
     return times, closest
 
 
@@ -145,6 +152,7 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.01)
     parser.add_argument("--relative", action="store_true", help="cup-pick with a RelativeFrameTask")
     args = parser.parse_args()
+    warnings.filterwarnings("ignore", module="qpsolvers")  # mink's OSQP path converts dense matrices each call
     robot = RobotModel()
     scene = Scene(robot, load_obstacles(TABLE))
     # mink's limit checks only the listed pairs: give ours the robot-table pairs only, no self-collision.

@@ -39,6 +39,7 @@ class Smoother:
         self.n = limits[0].size
         self.dt = float(dt)
         self.v_max, self.a_max, self.j_max = limits
+        self._v_min = -self.v_max
         self._ruckig = Ruckig(self.n, self.dt)
         self._input = InputParameter(self.n)
         self._output = OutputParameter(self.n)
@@ -87,7 +88,7 @@ class Smoother:
         DoFs the filter made brake."""
         inp = self._input
         inp.control_interface = ControlInterface.Velocity
-        target = np.clip(target_velocity, -self.v_max, self.v_max)
+        target = np.minimum(np.maximum(target_velocity, self._v_min), self.v_max)  # np.clip costs 4x more
         inp.target_velocity = target
         before = self.position, self.velocity, self.acceleration
         self._run()

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
+from wbc.analysis.penalties import D_EFF_MIN, WEIGHT_CAP, PenaltyParameters
 from wbc.constraints.base import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.obstacles import Scene
@@ -114,6 +114,9 @@ class ObstacleConstraint(Constraint):
         return Rows(self._rows[:m], self._h[:m], tuple(self._labels[near]))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
+        """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
+        ``wbc.analysis.penalties`` over this constraint's pairs (the same formulas, P eqs 19-22, inlined:
+        the generic functions cost several times more per tick)."""
         if not self.weighting:
             return None
         query = self.distances(robot)
@@ -121,9 +124,13 @@ class ObstacleConstraint(Constraint):
         if active.size == 0:
             return None
         p = self.penalty
-        grad = obstacle_potential_gradient(query.distance[active], query.jacobian[active], p.rho, p.alpha,
-                                           p.beta, p.d_min)
-        return motion_obstacle_weights(grad, self._last_step)
+        d_eff = np.maximum(query.distance[active] - p.d_min, D_EFF_MIN)
+        fprime = -p.rho * np.exp(-p.alpha * d_eff) * d_eff**-p.beta * (p.alpha + p.beta / d_eff)
+        grad = fprime @ query.jacobian[active]
+        weight = np.minimum(1.0 + np.abs(grad), WEIGHT_CAP)
+        if self._last_step is not None:
+            weight[self._last_step * grad < 0.0] = 1.0  # this joint's last motion lowered the potential
+        return weight
 
     def minimum_distance(self, robot: RobotModel) -> float:
         """Smallest signed distance over this constraint's pairs, m (inf if none is within the cutoff)."""
