@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import random_q
-from wbc.base_kinematics import lateral_row
+from wbc.base_kinematics import lateral_row, wheel_speeds
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, Scene
@@ -73,6 +73,8 @@ def check_invariants(robot: RobotModel, q0: np.ndarray, commands: list, scene=No
         assert bad.size == 0, f"tick {k}: acceleration limit exceeded at smoother DoF {bad}: {cmd.diagnostics}"
         prev = v
         assert abs(lateral_row(cmd.q[2]) @ cmd.dq[:3]) <= 1e-12, "the base moved sideways"
+        np.testing.assert_allclose(cmd.wheel_speeds, wheel_speeds(v[0], v[1], robot.description.base), atol=1e-12)
+        assert np.all(np.abs(cmd.wheel_speeds) <= robot.description.base.max_wheel_speed + 1e-6)
         if scene is not None and d0 >= d_stop:
             d = _min_distance(scene, cmd.q)
             assert d >= d_stop - 1e-4, f"tick {k}: distance {d} below the stop distance, {cmd.diagnostics}"
@@ -175,6 +177,21 @@ def test_dual_arm_hold_keeps_relative_pose(robot):
         drift.append(np.linalg.norm(T.translation - T0.translation))
     assert np.linalg.norm(robot.position(left.frame) - goal) < 0.01
     assert max(drift) < 2e-3
+
+
+def test_tasks_and_weights_change_between_ticks(robot):
+    q0 = robot.q_home.copy()
+    robot.update(q0)
+    left, right, posture = hand_tasks(robot)
+    goal = robot.position(left.frame) + np.array([0.05, 0.0, 0.0])
+    left.set_target(goal)
+    ctl = Controller(robot, [left, posture], standard_constraints(robot), dt=DT)
+    rollout(ctl, q0, 20)
+    left.weight = np.zeros(6)  # switch the left hand off ...
+    ctl.tasks.append(right)  # ... and the right hand on
+    commands = rollout(ctl, q0, 20)
+    assert all(not c.braking for c in commands)
+    assert set(commands[0].diagnostics["task_errors"]) == {left.name, posture.name, right.name}
 
 
 def test_reset_reruns_deterministically(robot):
