@@ -109,7 +109,8 @@ def test_infeasible_problem_is_reported_not_raised(solver):
     assert not result.ok and np.all(result.x == 0.0)
     qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01, relax="rows")
     relaxed = qp.solve()
-    assert relaxed.ok and relaxed.x[0] == pytest.approx(-0.1, abs=1e-6)  # the best the box allows
+    assert relaxed.ok and relaxed.x[0] == pytest.approx(-0.1, abs=1e-6)  # the least violation the box allows
+    assert "soft rows" in relaxed.status
 
 
 def test_relax_bounds_drops_only_relaxable_boxes():

@@ -14,10 +14,12 @@ The base goes through Ruckig as two DoFs, its forward path length s and its yaw 
 non-holonomic by construction: dq_base = [v cos ψ, v sin ψ, ω] and wheel speeds follow from (v, ω).
 
 Failure handling: any exception inside the tick (an ``InputError`` from a NaN target, a solver failure or
-infeasibility, a Ruckig error) is caught. An infeasible QP is solved again with each row's bound raised to
-what the step box can reach (best effort, motion still smooth), then without the acceleration box (Ruckig
-still limits the command's acceleration); if that fails too the command brakes: Ruckig's jerk-limited stop
-from the current command state. Every such tick is flagged in ``diagnostics`` and counted.
+infeasibility, a Ruckig error) is caught. An infeasible QP is solved again with the inequality rows made
+soft (their least violation with every box kept, so the motion stays one the smoother can follow), then
+without the acceleration box (Ruckig still limits the command's acceleration); if that fails too the command
+brakes: Ruckig's jerk-limited stop from the current command state, the stop the position filter verified on
+the previous tick, so it stays within the position limits too. Every such tick is flagged in
+``diagnostics`` and counted.
 Hard limits on the command: the smoother's safety filter brakes a joint whose time-optimal stop would leave
 its position limits (``Smoother.follow``), so the Ruckig output never crosses a limit it started inside.
 

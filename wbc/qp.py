@@ -35,6 +35,11 @@ from wbc.tasks.base import Task
 
 SOLVERS = ("daqp", "osqp", "proxqp")
 INF = 1e20  # what the solvers read as "unbounded"
+# Price of the row slacks of the soft-rows fallback (rows are in metres of approach per tick, ~1e-4; task
+# costs are ~1e-4 a tick, their duals < 1): the linear price is an exact penalty, so a row gives way only where
+# the boxes leave no choice; the small quadratic keeps H positive definite and the ADMM solver well conditioned.
+SLACK_LINEAR = 1e2
+SLACK_QUADRATIC = 1.0
 
 
 @dataclass
@@ -228,6 +233,8 @@ class QP:
         self._lb_solver, self._ub_solver = np.full(nv, -INF), np.full(nv, INF)
         self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
         self.m_in = self.m_eq = 0
+        self._relax: str | None = None
+        self._soft_backends: dict[int, _Backend] = {}
         self._row_labels: list[tuple[str, ...]] = []
         self._diag = np.diag_indices(nv)
 
@@ -260,10 +267,10 @@ class QP:
               relax: str | None = None) -> None:
         """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
 
-        ``relax`` (the fallbacks when the full problem is infeasible): 'rows' raises each row's h to what the
-        box can reach, h_i ≥ min over the box of G_i Δq (the best effort on every row while the motion stays
-        one the smoother can follow); 'bounds' drops the relaxable bounds (the acceleration box) and lets
-        every row accept Δq = 0 (h ≥ 0).
+        ``relax`` (the fallbacks when the full problem is infeasible): 'rows' makes the inequality rows soft,
+        G Δq − s ≤ h with slacks s ≥ 0 priced ``SLACK_LINEAR``·Σs + ½``SLACK_QUADRATIC``·‖s‖² (the least
+        violation of the rows while every box holds, so the motion stays one the smoother can follow);
+        'bounds' drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0).
         """
         H, c = self.H, self.c
         H.fill(0.0)
@@ -296,6 +303,7 @@ class QP:
         self._lb_solver = np.maximum(self.lb, -INF)  # what the solvers read as unbounded
         self._ub_solver = np.minimum(self.ub, INF)
         self._stack(ineq, eq, relax)
+        self._relax = relax
 
     def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
         m_in = sum(r.vector.size for r in ineq)
@@ -315,10 +323,6 @@ class QP:
         lo[:m_in] = -INF
         if relax == "bounds":
             np.maximum(up[:m_in], 0.0, out=up[:m_in])
-        elif relax == "rows" and m_in:
-            G = C[:m_in]
-            reach = np.minimum(G * self.lb, G * self.ub).sum(axis=1)
-            np.maximum(up[:m_in], reach + 1e-7, out=up[:m_in])  # a little slack: not a degenerate corner
         for r in eq:
             n = r.vector.size
             C[k:k + n] = r.matrix
@@ -331,9 +335,13 @@ class QP:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
         start = time.perf_counter()
         m = self.m_in + self.m_eq
+        slack = None
         try:
-            x, status = self._backend.solve(self.H, self.c, self._lb_solver, self._ub_solver, self._C[:m],
-                                            self._lo[:m], self._up[:m], self.m_eq)
+            if self._relax == "rows" and self.m_in:
+                x, slack, status = self._solve_soft()
+            else:
+                x, status = self._backend.solve(self.H, self.c, self._lb_solver, self._ub_solver, self._C[:m],
+                                                self._lo[:m], self._up[:m], self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
@@ -341,17 +349,42 @@ class QP:
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
         # exact on the box; iterative solvers may sit 1e-9 outside
         np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
-        violation = self.violation(x)
+        violation = self.violation(x, slack)
         if violation > self.tolerance:
             return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)
         return QPResult(x, True, status, violation, elapsed)
 
-    def violation(self, x: np.ndarray) -> float:
-        """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
+    def _solve_soft(self) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """The 'rows' fallback: variables [Δq; s] (nv + m_in), rows [G −I; A 0], s ≥ 0 (see ``build``)."""
+        nv, m_in, m_eq = self.nv, self.m_in, self.m_eq
+        n = nv + m_in
+        backend = self._soft_backends.get(n)
+        if backend is None:
+            backend = self._soft_backends[n] = make_backend(self.solver, n)
+        H = np.zeros((n, n))
+        H[:nv, :nv] = self.H
+        H[range(nv, n), range(nv, n)] = SLACK_QUADRATIC
+        c = np.concatenate((self.c, np.full(m_in, SLACK_LINEAR)))
+        C = np.zeros((m_in + m_eq, n))
+        C[:, :nv] = self._C[: m_in + m_eq]
+        C[range(m_in), range(nv, n)] = -1.0
+        lb = np.concatenate((self._lb_solver, np.zeros(m_in)))
+        ub = np.concatenate((self._ub_solver, np.full(m_in, INF)))
+        z, status = backend.solve(H, c, lb, ub, C, self._lo[: m_in + m_eq], self._up[: m_in + m_eq], m_eq)
+        if z is None:
+            return None, None, status
+        slack = np.maximum(z[nv:], 0.0)
+        return np.array(z[:nv]), slack, f"{status}; soft rows, largest slack {slack.max():.2e}"
+
+    def violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
+        """Largest violation of the bounds and rows by x (nv,), in units of Δq; the inequality rows are
+        measured against h + ``slack`` (m_in,) when given (the soft-rows fallback)."""
         v = max(0.0, (self.lb - x).max(), (x - self.ub).max())
         m = self.m_in + self.m_eq
         if m:
             excess = self._C[:m] @ x - self._up[:m]  # r − h; r − b for the equalities
+            if slack is not None:
+                excess[: self.m_in] -= slack
             v = max(v, excess.max())
             if self.m_eq:
                 v = max(v, -excess[self.m_in:].min())  # b − r
