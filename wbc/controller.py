@@ -113,7 +113,7 @@ class ControllerConfig:
     wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
     infeasible QP with relaxed rows, then without the acceleration box, before braking.
     diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
-    similarity index) every N ticks, 0 = never.
+    similarity index; ~1.2 ms on the benchmark machine) every N ticks, 0 = never.
     chain: the hand chain of the manipulability diagnostics (method.md 11.1).
     """
 
@@ -126,7 +126,7 @@ class ControllerConfig:
     acceleration_scale: float = 1.0
     wheel_limits: bool = True
     relax_on_infeasible: bool = True
-    diagnostics_every: int = 10
+    diagnostics_every: int = 100
     chain: str = "hip_arm"
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
