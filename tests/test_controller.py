@@ -185,7 +185,8 @@ def test_tasks_and_weights_change_between_ticks(robot):
     left, right, posture = hand_tasks(robot)
     goal = robot.position(left.frame) + np.array([0.05, 0.0, 0.0])
     left.set_target(goal)
-    ctl = Controller(robot, [left, posture], standard_constraints(robot), dt=DT)
+    ctl = Controller(robot, [left, posture], standard_constraints(robot), config=ControllerConfig(dt=DT,
+                                                                                                 diagnostics_every=1))
     rollout(ctl, q0, 20)
     left.weight = np.zeros(6)  # switch the left hand off ...
     ctl.tasks.append(right)  # ... and the right hand on
