@@ -110,6 +110,8 @@ class ControllerConfig:
     dt: control period (s). solver: one of ``wbc.qp.SOLVERS``. regularization: ε of ε‖Δq‖²_W.
     metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
     velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.
+    jerk_box: add the jerk box to ``AccelerationLimit`` (off: Ruckig limits jerk; measured with the box on,
+    the QP and Ruckig's zero-target-acceleration profile slow each other's braking).
     wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
     infeasible QP with relaxed rows, then without the acceleration box, before braking.
     diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
@@ -124,6 +126,7 @@ class ControllerConfig:
     tolerance: float = 1e-6
     velocity_scale: float = 1.0
     acceleration_scale: float = 1.0
+    jerk_box: bool = False
     wheel_limits: bool = True
     relax_on_infeasible: bool = True
     diagnostics_every: int = 100
@@ -196,7 +199,7 @@ def standard_constraints(robot: RobotModel, config: ControllerConfig | None = No
     jl = config.joint_limits
     out: list[Constraint] = [
         VelocityLimit(robot, config.velocity_scale),
-        AccelerationLimit(robot, config.acceleration_scale),
+        AccelerationLimit(robot, config.acceleration_scale, jerk=config.jerk_box),
         JointLimitConstraint(robot, jl.margin, jl.braking, jl.weighting),
     ]
     if "base" in robot.group_indices:

@@ -16,7 +16,8 @@ approach left after the step must stop within d − d_s at deceleration ``decele
 jerk ``jerk`` (m/s³), the same bound as the joint limits' (``JointLimitConstraint``). Without it a hand
 entering d_i fast asks for a stop the smoother cannot deliver, and the command overshoots d_s. The QP
 aims at d_s + ``lag_margin``: measured on the cup-pick table with 2 m/s hand targets, the jerk-limited
-command dips up to ~8 mm below the QP's own stop distance, so the margin keeps the command itself at d_s.
+command dips up to ~1 cm below the QP's own stop distance, so the margin keeps the command itself at d_s.
+A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| when joint i last moved so as to raise the
 potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric by the controller.
@@ -46,8 +47,8 @@ class ObstacleConstraint(Constraint):
 
     def __init__(self, scene: Scene, influence_distance: float = 0.10, stop_distance: float = 0.02,
                  gain: float = 0.5, self_collision: bool = True, weighting: bool = True,
-                 penalty: PenaltyParameters | None = None, deceleration: float = 1.0, jerk: float = 10.0,
-                 max_approach_speed: float = 1.5, lag_margin: float = 0.01, name: str | None = None) -> None:
+                 penalty: PenaltyParameters | None = None, deceleration: float = 0.5, jerk: float = 5.0,
+                 max_approach_speed: float = 1.5, lag_margin: float = 0.015, name: str | None = None) -> None:
         super().__init__(name)
         if not (np.isfinite(stop_distance) and 0 <= stop_distance < influence_distance):
             raise ConfigError(f"{self.name}: need 0 <= stop_distance ({stop_distance!r}) < influence_distance "
@@ -75,6 +76,7 @@ class ObstacleConstraint(Constraint):
         self._selected = np.zeros(len(scene.pairs), dtype=bool)
         self._selected[self.pairs] = True
         self.reset()
+        self._v_max = scene.robot.limits.velocity
         self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)
         self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
         self._h = np.zeros(max(self.pairs.size, 1))
@@ -103,8 +105,10 @@ class ObstacleConstraint(Constraint):
         outside = d >= self.d_i
         damper[outside] = np.inf
         h = np.minimum(brake, damper)
-        # A pair needs a row where the damper acts or where braking could bind a fast approach.
-        keep = ~outside | (brake < self.max_approach_speed * dt)
+        # A pair needs a row where the damper acts or where braking could bind a fast approach, and only if
+        # the velocity limits allow an approach that fast at all.
+        fastest = np.abs(query.jacobian[active]) @ self._v_max * dt
+        keep = (~outside | (brake < self.max_approach_speed * dt)) & (h < fastest)
         near = active[keep]
         m = near.size
         if m == 0:
