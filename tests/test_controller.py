@@ -88,7 +88,7 @@ def _min_distance(scene: Scene, q: np.ndarray) -> float:
 target_kinds = st.sampled_from(["reachable", "unreachable", "far", "nan"])
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**31 - 1), kind=target_kinds, outside=st.booleans())
 def test_invariants_hold_from_random_starts_and_targets(robot, seed, kind, outside):
     rng = np.random.default_rng(seed)
@@ -119,7 +119,7 @@ def test_invariants_hold_from_random_starts_and_targets(robot, seed, kind, outsi
         assert all("error" in c.diagnostics for c in commands[10:] if c.braking)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**31 - 1))
 def test_obstacle_distance_stays_above_stop_distance(robot, table_scene, seed):
     rng = np.random.default_rng(seed)

@@ -330,6 +330,10 @@ class Controller:
                 result = qp.solve()
                 solve_time += result.solve_time
                 if result.ok:
+                    if qp.slack.size:  # which rows gave way, by how much (units of Δq)
+                        labels = qp.labels
+                        diagnostics["soft_rows"] = {labels[i]: float(qp.slack[i])
+                                                    for i in np.flatnonzero(qp.slack > 1e-9)}
                     break
         diagnostics.update(qp_status=result.status, solve_time_us=1e6 * solve_time, violation=result.violation)
         if not result.ok:

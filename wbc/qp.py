@@ -234,6 +234,7 @@ class QP:
         self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
         self.m_in = self.m_eq = 0
         self._relax: str | None = None
+        self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
         self._soft_backends: dict[int, _Backend] = {}
         self._row_labels: list[tuple[str, ...]] = []
         self._diag = np.diag_indices(nv)
@@ -336,6 +337,7 @@ class QP:
         start = time.perf_counter()
         m = self.m_in + self.m_eq
         slack = None
+        self.slack = np.zeros(0)
         try:
             if self._relax == "rows" and self.m_in:
                 x, slack, status = self._solve_soft()
@@ -374,6 +376,7 @@ class QP:
         if z is None:
             return None, None, status
         slack = np.maximum(z[nv:], 0.0)
+        self.slack = slack
         return np.array(z[:nv]), slack, f"{status}; soft rows, largest slack {slack.max():.2e}"
 
     def violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:

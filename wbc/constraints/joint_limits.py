@@ -9,9 +9,10 @@ time t_r = (a_b/2 + a₀⁺)/j also covers the time the jerk limit needs to undo
 toward the limit (from the last two commanded steps), and D is reduced by the speed that acceleration still
 adds meanwhile, (a₀⁺)²/(2j), times the stopping time.
 
-A start outside the limits (D < 0) gives a box that lies beyond the current position; the QP's box merge
-(``Bounds.priority``) then clips it to the velocity and acceleration boxes, so the QP stays feasible and the
-joint moves back inside at the limits' pace (the failure of stephane-caron/pink#206 cannot occur).
+A start outside the limits gives a box that lies beyond the current position (back to the margin); the QP's
+box merge (``Bounds.priority``) then clips it to the velocity and acceleration boxes, so the QP stays
+feasible and the joint moves back inside at the limits' pace (the failure of stephane-caron/pink#206 cannot
+occur). Within a margin but inside the limit the box only forbids moving further toward the limit.
 
 Metric: the motion-based Chan–Dubey weights w_i = 1 + |∂H/∂θ_i| when joint i last moved toward its nearer
 limit, else 1 (P eq 13, method.md 3), the diagonal of the QP regulariser ‖Δq‖²_W.
@@ -69,6 +70,7 @@ class JointLimitConstraint(Constraint):
         self._room = np.empty(2 * n)
         self._toward = np.zeros(2 * n)
         self._zeros = np.zeros(2 * n)
+        self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
         self.weighting = weighting
         self.reset()
@@ -101,9 +103,13 @@ class JointLimitConstraint(Constraint):
             gained = toward * toward * self._inv_2j  # speed still added while the acceleration is undone
             D = np.maximum(inside - gained * (gained * self._inv_a + (self._half_a + toward) * self._inv_j),
                            self._zeros)
-        # Brakeable step (the positive root, cancellation-free) inside; outside (room < 0) the full way back,
-        # which the merge with the velocity box turns into "move back as fast as allowed".
-        step = 2.0 * D / (B + np.sqrt(B * B + self._k * D)) + np.minimum(room, self._zeros)
+        # Brakeable step (the positive root, cancellation-free) inside the margins; within a margin but inside
+        # the limit, no step further toward it (a hard push back would override obstacle rows); beyond the
+        # limit, the full way back, which the merge with the velocity box makes "back as fast as allowed".
+        beyond = self._beyond
+        np.less(self._hi, q, out=beyond[:n])
+        np.less(q, self._lo, out=beyond[n:])
+        step = 2.0 * D / (B + np.sqrt(B * B + self._k * D)) + np.minimum(room, self._zeros) * beyond
         self._upper[self.index] = step[:n]
         self._lower[self.index] = -step[n:]
         return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)

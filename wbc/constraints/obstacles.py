@@ -17,7 +17,8 @@ jerk ``jerk`` (m/s³), the same bound as the joint limits' (``JointLimitConstrai
 entering d_i fast asks for a stop the smoother cannot deliver, and the command overshoots d_s. The QP
 aims at d_s + ``lag_margin``: measured on the cup-pick table with 2 m/s hand targets, the jerk-limited
 command dips up to ~1 cm below the QP's own stop distance, so the margin keeps the command itself at d_s.
-A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
+The damper's ξ is capped at √(a·(d_i − d_s − lag_margin)), so following it never asks more than the braking
+deceleration a. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| when joint i last moved so as to raise the
 potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric by the controller.
@@ -101,7 +102,10 @@ class ObstacleConstraint(Constraint):
         B = 1.0 + a / (2.0 * j * dt)
         g = np.maximum(gap, 0.0)
         brake = 2.0 * g / (B + np.sqrt(B * B + (2.0 / (a * dt * dt)) * g))
-        damper = (self.gain * dt / (self.d_i - d_stop)) * gap  # negative below d_stop: separate
+        # Following the damper asks a deceleration up to ξ²/(d_i − d_stop) on entry: cap ξ so that it stays
+        # within the braking deceleration, or a fast joint entering d_i makes the QP infeasible.
+        gain = min(self.gain, np.sqrt(a * (self.d_i - d_stop)))
+        damper = (gain * dt / (self.d_i - d_stop)) * gap  # negative below d_stop: separate
         outside = d >= self.d_i
         damper[outside] = np.inf
         h = np.minimum(brake, damper)
