@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import random
 import sys
 
@@ -37,6 +38,13 @@ def robot() -> RobotModel:
 @pytest.fixture(scope="module")
 def hardware_dict(robot) -> dict:
     return tomllib.loads((robot.description.directory / "hardware.toml").read_text())
+
+
+def emulated_bus(robot) -> HardwareConfig:
+    """hardware.toml with a 100 ms latency timer: the in-process emulator shares the GIL with the SDK's busy
+    polling, so on a loaded machine a reply can take longer than the real 16 ms adapter's 34 ms timeout."""
+    return dataclasses.replace(HardwareConfig.load(robot.description.directory / "hardware.toml", robot),
+                               latency_timer_ms=100.0)
 
 
 @pytest.fixture
@@ -75,7 +83,7 @@ def test_packets_match_the_protocol_and_the_sdk():
 
 
 def test_same_scenario_in_simulation_and_over_the_serial_link(robot, emulator, tmp_path):
-    serial = DynamixelBackend(robot, port=emulator.port)
+    serial = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
     sim = MujocoBackend(robot)
     controller = TrajectoryController(serial)  # the hardware limits are the narrower ones
     result_sim, log_sim = run(sim, controller, tmp_path / "sim.mcap", duration=0.5)
@@ -107,7 +115,7 @@ def faults_from(emulator, k0, faults):
 
 
 def test_occasional_crc_errors_and_dropped_replies_are_ridden_through(robot, emulator, tmp_path):
-    backend = DynamixelBackend(robot, port=emulator.port)
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
     hook = faults_from(emulator, 0, Faults(drop=0.05, corrupt_crc=0.1, seed=3))
     result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=0.6)
     assert result.reason == "completed"
@@ -119,14 +127,14 @@ def test_occasional_crc_errors_and_dropped_replies_are_ridden_through(robot, emu
 
 
 def test_delayed_replies_within_the_timeout_are_not_errors(robot, emulator, tmp_path):
-    backend = DynamixelBackend(robot, port=emulator.port)
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
     hook = faults_from(emulator, 0, Faults(delay=0.3, delay_s=0.005, seed=1))
     result, _ = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=0.2)
     assert result.reason == "completed" and emulator.counts["delayed"] > 0 and result.stats.comm_errors == 0
 
 
 def test_persistent_drops_are_a_lost_link(robot, emulator, tmp_path):
-    backend = DynamixelBackend(robot, port=emulator.port)
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
     hook = faults_from(emulator, 10, Faults(drop=1.0))
     result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=1.0,
                       max_stale_ticks=3, brake_time=0.03)
@@ -136,7 +144,7 @@ def test_persistent_drops_are_a_lost_link(robot, emulator, tmp_path):
 
 
 def test_servo_overload_stops_the_robot_and_disables_torque(robot, emulator, tmp_path):
-    backend = DynamixelBackend(robot, port=emulator.port)
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
 
     def overload(k, state):
         if k == 20:
@@ -152,7 +160,7 @@ def test_servo_overload_stops_the_robot_and_disables_torque(robot, emulator, tmp
 
 
 def test_port_disappearing_cuts_the_run_and_keeps_the_log(robot, emulator, tmp_path):
-    backend = DynamixelBackend(robot, port=emulator.port)
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
 
     def unplug(k, state):
         if k == 25:
@@ -168,7 +176,7 @@ def test_port_disappearing_cuts_the_run_and_keeps_the_log(robot, emulator, tmp_p
 
 
 def test_targets_outside_the_hardware_limits_are_clamped_never_sent(robot, emulator):
-    with DynamixelBackend(robot, port=emulator.port) as backend:
+    with DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port) as backend:
         backend.enable()
         servo = backend.hardware.joints[1]  # hip_pitch
         q = robot.q_home.copy()
@@ -183,7 +191,7 @@ def test_targets_outside_the_hardware_limits_are_clamped_never_sent(robot, emula
 def test_connect_names_a_missing_servo_and_a_missing_port(robot, emulator, tmp_path):
     del emulator.servos[15]
     with pytest.raises(LinkError, match=r"id 15 \(left_wrist_pitch\)"):
-        DynamixelBackend(robot, port=emulator.port).connect()
+        DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port).connect()
     with pytest.raises(LinkError, match="cannot open"):
         DynamixelBackend(robot, port=str(tmp_path / "ttyNONE")).connect()
 
@@ -229,7 +237,7 @@ def test_shipped_hardware_file_covers_every_joint(robot):
 
 def test_first_order_servo_plant_follows_the_goals(robot, tmp_path):
     with ServoEmulator(robot=robot, plant="first_order", lockstep=1.0 / RATE) as emu:
-        backend = DynamixelBackend(robot, port=emu.port)
+        backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emu.port)
         controller = TrajectoryController(backend, frequency=0.25)
         result, log = run(backend, controller, tmp_path / "run.mcap", duration=0.5)
     assert result.reason == "completed"

@@ -35,6 +35,7 @@ from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState
 
 # Control table of the X series (Protocol 2.0), addresses and sizes in bytes.
+ACK_ATTEMPTS = 3
 ADDR_OPERATING_MODE = 11
 ADDR_TORQUE_ENABLE = 64
 ADDR_HARDWARE_ERROR = 70
@@ -60,6 +61,19 @@ def _int32(value: int) -> int:
 
 def _le32(value: int) -> list[int]:
     return list(int(value).to_bytes(4, "little", signed=True))
+
+
+class _Port(sdk.PortHandler):
+    """The SDK's port with the reply timeout built from the adapter's latency timer of hardware.toml: the SDK
+    hard-codes 16 ms (an FTDI adapter's default), but adapters set to 1 ms, or a slow emulated bus, differ."""
+
+    def __init__(self, port_name: str, latency_timer_ms: float) -> None:
+        super().__init__(port_name)
+        self.latency_timer_ms = latency_timer_ms
+
+    def setPacketTimeout(self, packet_length: int) -> None:
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
 
 
 class DynamixelBackend(Backend):
@@ -95,7 +109,7 @@ class DynamixelBackend(Backend):
 
     def connect(self) -> None:
         """Open the port, ping every servo, torque off, set operating modes, read the first state."""
-        port = sdk.PortHandler(self.port_name)
+        port = _Port(self.port_name, self.hardware.latency_timer_ms)
         try:
             opened = port.openPort() and port.setBaudRate(self.hardware.baud_rate)
         except OSError as exc:
@@ -105,7 +119,7 @@ class DynamixelBackend(Backend):
         self._port = port
         try:
             for servo in self.hardware.servos:
-                _, result, _ = self._guard(lambda s=servo: self._packets.ping(port, s.id))
+                _, result, _ = self._acknowledged(lambda s=servo: self._packets.ping(port, s.id))
                 if result != sdk.COMM_SUCCESS:
                     raise LinkError(f"port {self.port_name!r}: servo id {servo.id} ({servo.name}) does not answer "
                                     f"ping: {self._packets.getTxRxResult(result)}")
@@ -235,16 +249,26 @@ class DynamixelBackend(Backend):
         except PORT_ERRORS as exc:
             raise LinkError(f"port {self.port_name!r}: lost: {exc}") from exc
 
+    def _acknowledged(self, transaction: Callable[[], tuple]) -> tuple:
+        """An idempotent transaction (ping, register write) retried up to ``ACK_ATTEMPTS`` times: a single lost
+        or corrupted status packet must not abort a connect or a torque change (cyclic sync reads are not
+        retried; the loop's watchdog handles those)."""
+        for _ in range(ACK_ATTEMPTS - 1):
+            reply = self._guard(transaction)
+            if reply[-2] == sdk.COMM_SUCCESS:
+                return reply
+        return self._guard(transaction)
+
     def _write1(self, servo: ServoMap, address: int, value: int) -> None:
         port = self._require()
         self._check_write(servo, address, value,
-                          *self._guard(lambda: self._packets.write1ByteTxRx(port, servo.id, address, value)))
+                          *self._acknowledged(lambda: self._packets.write1ByteTxRx(port, servo.id, address, value)))
 
     def _write4(self, servo: ServoMap, address: int, value: int) -> None:
         port = self._require()
         raw = value & 0xFFFFFFFF  # the SDK takes the two's complement as an unsigned 32-bit number
         self._check_write(servo, address, value,
-                          *self._guard(lambda: self._packets.write4ByteTxRx(port, servo.id, address, raw)))
+                          *self._acknowledged(lambda: self._packets.write4ByteTxRx(port, servo.id, address, raw)))
 
     def _check_write(self, servo: ServoMap, address: int, value: int, result: int, error: int) -> None:
         if result != sdk.COMM_SUCCESS or error & 0x7F:

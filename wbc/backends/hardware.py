@@ -28,7 +28,7 @@ MAX_ID = 252  # Protocol 2.0: 253..255 are reserved or broadcast
 BAUD_RATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000)
 _JOINT_FIELDS = ("id", "zero_offset", "direction", "ticks_per_radian", "min", "max")
 _WHEEL_FIELDS = ("id", "direction", "ticks_per_radian")
-_TOP_FIELDS = ("port", "baud_rate", "velocity_unit", "error_poll_period", "joints", "wheels")
+_TOP_FIELDS = ("port", "baud_rate", "latency_timer_ms", "velocity_unit", "error_poll_period", "joints", "wheels")
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,8 @@ class ServoMap:
 
 @dataclass(frozen=True)
 class HardwareConfig:
-    """The bus: port, baud rate, velocity unit (rad/s per unit), error poll period (ticks), servos.
+    """The bus: port, baud rate, the USB adapter's latency timer (ms), velocity unit (rad/s per unit), error
+    poll period (ticks), servos.
 
     ``joints`` are in q order (the robot's revolute joints); ``wheels`` is (left, right).
     """
@@ -66,6 +67,7 @@ class HardwareConfig:
     path: Path
     port: str
     baud_rate: int
+    latency_timer_ms: float
     velocity_unit: float
     error_poll_period: int
     joints: tuple[ServoMap, ...]
@@ -105,6 +107,9 @@ class HardwareConfig:
         baud = data["baud_rate"]
         if baud not in BAUD_RATES:
             raise fail("baud_rate", f"{baud!r} is not a Dynamixel baud rate {list(BAUD_RATES)}")
+        latency = _number(data["latency_timer_ms"], "latency_timer_ms", fail)
+        if not latency > 0:
+            raise fail("latency_timer_ms", f"{latency!r}: expected a positive number of milliseconds")
         unit = _number(data["velocity_unit"], "velocity_unit", fail)
         poll = data["error_poll_period"]
         if not isinstance(poll, int) or isinstance(poll, bool) or poll < 1:
@@ -138,7 +143,7 @@ class HardwareConfig:
             if side not in wheels:
                 raise fail("wheels", f"missing entry {side!r}")
             pair.append(_servo(wheels[side], f"wheels.{side}", _WHEEL_FIELDS, fail, f"{side}_wheel", -1, used))
-        return cls(path, str(data["port"]), int(baud), unit, poll, tuple(joints[i] for i in sorted(joints)),
+        return cls(path, str(data["port"]), int(baud), latency, unit, poll, tuple(joints[i] for i in sorted(joints)),
                    (pair[0], pair[1]))
 
 
