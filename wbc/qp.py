@@ -184,13 +184,18 @@ def make_backend(name: str, nv: int) -> _Backend:
     return {"daqp": _Daqp, "osqp": _Osqp, "proxqp": _Proxqp}[name](nv)
 
 
-def merge_bounds(bounds: Sequence[Bounds], nv: int) -> tuple[np.ndarray, np.ndarray]:
+def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Intersect boxes in ascending ``priority``; a disjoint box collapses to the nearest point of the
-    intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty."""
+    intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty.
+    ``out``: arrays (lb, ub) to write the result into (returned), else new ones."""
+    lb, ub = out if out is not None else (np.empty(nv), np.empty(nv))
     if not bounds:
-        return np.full(nv, -np.inf), np.full(nv, np.inf)
-    ordered = sorted(bounds, key=_priority)
-    lo, hi = ordered[0].lower.copy(), ordered[0].upper.copy()
+        lb.fill(-np.inf)
+        ub.fill(np.inf)
+        return lb, ub
+    ordered = sorted(bounds, key=_priority) if len(bounds) > 1 else bounds
+    lo, hi = ordered[0].lower, ordered[0].upper
     for b in ordered[1:]:
         new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
         empty = new_lo > new_hi
@@ -199,7 +204,8 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int) -> tuple[np.ndarray, np.ndar
             new_lo[empty] = nearest[empty]
             new_hi[empty] = nearest[empty]
         lo, hi = new_lo, new_hi
-    return lo, hi
+    lb[:], ub[:] = lo, hi
+    return lb, ub
 
 
 def _priority(b: Bounds) -> int:
@@ -236,7 +242,7 @@ class QP:
         self._relax: str | None = None
         self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
         self._soft_backends: dict[int, _Backend] = {}
-        self._row_labels: list[tuple[str, ...]] = []
+        self._ineq: list[Rows] = []
         self._diag = np.diag_indices(nv)
 
     # Views of the stacked rows [G; A] of the last build.
@@ -260,8 +266,11 @@ class QP:
     def labels(self) -> tuple[str, ...]:
         """Labels of the inequality rows of the last build (``Rows.labels``, or 'row<i>')."""
         out: list[str] = []
-        for labels in self._row_labels:
-            out += labels
+        k = 0
+        for r in self._ineq:
+            n = r.vector.size
+            out += r.labels if len(r.labels) == n else [f"{k + i}" for i in range(n)]
+            k += n
         return tuple(out)
 
     def build(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint], dt: float,
@@ -278,8 +287,8 @@ class QP:
         c.fill(0.0)
         for task in tasks:
             objective = task.compute_qp_objective(robot)
-            H += objective.H
-            c += objective.c
+            np.add(H, objective.H, out=H)
+            np.add(c, objective.c, out=c)
         metric = self.metric
         metric.fill(1.0)
         bounds: list[Bounds] = []
@@ -288,7 +297,7 @@ class QP:
         for con in constraints:
             w = con.compute_metric(robot, dt)
             if w is not None:
-                metric *= w
+                np.multiply(metric, w, out=metric)
             b = con.compute_bounds(robot, dt)
             if b is not None and not (relax == "bounds" and b.relaxable):
                 bounds.append(b)
@@ -300,27 +309,30 @@ class QP:
                 eq.append(rows)
         np.minimum(metric, self.metric_cap, out=metric)
         H[self._diag] += self.regularization * metric
-        self.lb, self.ub = merge_bounds(bounds, self.nv)
-        self._lb_solver = np.maximum(self.lb, -INF)  # what the solvers read as unbounded
-        self._ub_solver = np.minimum(self.ub, INF)
+        lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
+        np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
+        np.minimum(ub, INF, out=self._ub_solver)
         self._stack(ineq, eq, relax)
         self._relax = relax
 
     def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
-        m_in = sum(r.vector.size for r in ineq)
-        m = m_in + sum(r.vector.size for r in eq)
+        m_in = 0
+        for r in ineq:
+            m_in += r.vector.size
+        m = m_in
+        for r in eq:
+            m += r.vector.size
         if m > self._up.size:
             cap = max(m, 2 * self._up.size)
             self._C, self._lo, self._up = np.zeros((cap, self.nv)), np.zeros(cap), np.zeros(cap)
         C, lo, up = self._C, self._lo, self._up
         k = 0
-        self._row_labels = []
         for r in ineq:
             n = r.vector.size
             C[k:k + n] = r.matrix
             up[k:k + n] = r.vector
-            self._row_labels.append(tuple(r.labels) if len(r.labels) == n else tuple(f"{k + i}" for i in range(n)))
             k += n
+        self._ineq = ineq  # their labels are only read by diagnostics (``labels``)
         lo[:m_in] = -INF
         if relax == "bounds":
             np.maximum(up[:m_in], 0.0, out=up[:m_in])

@@ -170,6 +170,7 @@ class RobotModel:
         self.q_home = self._home()
         self._frame_ids: dict[str, int] = {}
         self.q = np.full(self.nq, np.nan)
+        self._q_key = b""
         self._jacobians: dict[tuple[int, str], np.ndarray] = {}
         self.update(self.q_home)
 
@@ -210,6 +211,9 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.nq,):
             raise InputError(f"{name}: shape {q.shape}, expected ({self.nq},)")
+        # A finite sum proves every entry finite; an overflowing sum falls through to the exact scan.
+        if math.isfinite(float(np.add.reduce(q))):
+            return q
         bad = np.flatnonzero(~np.isfinite(q))
         if bad.size:
             i = int(bad[0])
@@ -220,9 +224,14 @@ class RobotModel:
 
     def update(self, q: np.ndarray) -> None:
         """One kinematics pass at ``q`` (nq,): joint placements, frame placements and joint Jacobians."""
-        q = self.check_q(q)
-        if np.array_equal(q, self.q):
+        self.update_checked(self.check_q(q))
+
+    def update_checked(self, q: np.ndarray) -> None:
+        """``update`` for a ``q`` that ``check_q`` already returned (the controller validates once per tick)."""
+        key = q.tobytes()  # byte equality: cheaper than array_equal, and a -0.0 only costs a recompute
+        if key == self._q_key:
             return
+        self._q_key = key
         self.q = q.copy()
         pin.computeJointJacobians(self.model, self.data, self.q)  # also runs forward kinematics
         pin.updateFramePlacements(self.model, self.data)
