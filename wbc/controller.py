@@ -255,6 +255,7 @@ class Controller:
         self._offset = 2 if self._base is not None else 0
         self.smoother = Smoother(self.dt, v, a, j)
         self._lower, self._upper = np.full(v.size, -np.inf), np.full(v.size, np.inf)
+        self._target = np.empty(v.size)
         self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
                      self.config.tolerance)
         self.reset()
@@ -290,6 +291,20 @@ class Controller:
         z[2:], v[2:] = q[self._joints], dq[self._joints]
         return z, v
 
+    def _target_velocity(self, q: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """Smoother target velocity (n,) of the QP step (nv,) at q: ``_to_smoother(q, step / dt)[1]``, into a
+        reused buffer."""
+        v, dt = self._target, self.dt
+        if self._base is None:
+            np.divide(step, dt, out=v)
+            return v
+        bx, by, byaw = self._base
+        yaw = float(q[byaw])
+        v[0] = math.cos(yaw) * (float(step[bx]) / dt) + math.sin(yaw) * (float(step[by]) / dt)
+        v[1] = float(step[byaw]) / dt
+        np.divide(step[self._joints], dt, out=v[2:])
+        return v
+
     # -- the tick ----------------------------------------------------------------------------------
 
     def tick(self, state: RobotState) -> Command:
@@ -303,7 +318,7 @@ class Controller:
             if not self._started:
                 dq = np.asarray(state.dq, dtype=float)
                 self._start(q, dq if dq.shape == q.shape and np.all(np.isfinite(dq)) else np.zeros_like(q))
-            self.robot.update(q)
+            self.robot.update_checked(q)  # q was validated just above
             result = self._solve(diagnostics)
             command = self._command(q, result.x, state.t, braking=False)
             self._diagnose(diagnostics, q, result.x)
@@ -349,10 +364,11 @@ class Controller:
         else:
             # Never further beyond a limit than the measured q already is (a start outside the limits).
             qj = q[self._joints]
-            self._lower[self._offset:] = np.minimum(self._q_min, qj)
-            self._upper[self._offset:] = np.maximum(self._q_max, qj)
-            stopped = sm.follow(self._to_smoother(q, step / self.dt)[1], self._lower, self._upper)
-            self.held += int(stopped.sum())
+            np.minimum(self._q_min, qj, out=self._lower[self._offset:])
+            np.maximum(self._q_max, qj, out=self._upper[self._offset:])
+            stopped = sm.follow(self._target_velocity(q, step), self._lower, self._upper)
+            if stopped.any():
+                self.held += int(stopped.sum())
         nv = self.robot.nv
         q_cmd, dq_cmd = np.empty(nv), np.empty(nv)
         q_cmd[self._joints] = sm.position[self._offset:]

@@ -16,6 +16,9 @@ update, the time-optimal stop from the new state is computed (one offline Ruckig
 DoF); a DoF whose stop would leave [lower, upper] instead brakes this tick from its previous state. By
 induction (a stop that was within the limits stays so as it is followed) the command never crosses a limit
 it started inside, and velocity, acceleration and jerk stay Ruckig's, so limits hold for the command itself.
+The Ruckig stop is skipped when a closed-form bound on every DoF's stopping excursion already keeps it
+strictly inside (``_surely_inside``), so it only runs near a limit; the bound is conservative, so the mask
+is the same either way.
 
 Coordinates are whatever the caller chooses (the controller uses [base forward path, base yaw, joints]).
 """
@@ -59,20 +62,28 @@ class Smoother:
         stop.target_acceleration = np.zeros(self.n)
         self._stop_trajectory = Trajectory(self.n)
         self._offline = Ruckig(self.n)
+        # Constants of the stopping-excursion bound of ``_surely_inside``.
+        self._inv_2j = 0.5 / self.j_max
+        self._inv_j = 1.0 / self.j_max
+        self._inv_a = 1.0 / self.a_max
+        self._ramp = self.a_max / self.j_max
         self.position = np.zeros(self.n)
         self.velocity = np.zeros(self.n)
         self.acceleration = np.zeros(self.n)
+        self._synced = False  # whether the Ruckig input's current state is (position, velocity, acceleration)
 
     def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Start from ``position`` (n,) and ``velocity`` (n,) (default rest), zero acceleration."""
         self.position = np.array(position, dtype=float)
         self.velocity = np.zeros(self.n) if velocity is None else np.array(velocity, dtype=float)
         self.acceleration = np.zeros(self.n)
+        self._synced = False
 
     def _run(self) -> None:
         inp = self._input
-        inp.current_position, inp.current_velocity = self.position, self.velocity
-        inp.current_acceleration = self.acceleration
+        if not self._synced:
+            inp.current_position, inp.current_velocity = self.position, self.velocity
+            inp.current_acceleration = self.acceleration
         result = self._ruckig.update(inp, self._output)  # raises RuckigError on invalid input
         if result not in (Result.Working, Result.Finished):
             raise RuntimeError(f"ruckig returned {result}")
@@ -80,6 +91,8 @@ class Smoother:
         self.position = np.array(out.new_position)
         self.velocity = np.array(out.new_velocity)
         self.acceleration = np.array(out.new_acceleration)
+        out.pass_to_input(inp)  # the new state, copied in C++: ~20x cheaper than the three setters
+        self._synced = True
 
     def follow(self, target_velocity: np.ndarray, lower: np.ndarray | None = None,
                upper: np.ndarray | None = None) -> np.ndarray:
@@ -94,14 +107,28 @@ class Smoother:
         self._run()
         if lower is None or upper is None:
             return np.zeros(self.n, dtype=bool)
+        if self._surely_inside(lower, upper):
+            return np.zeros(self.n, dtype=bool)
         low, high = self.stop_extrema()
         unsafe = (low < lower) | (high > upper)
         if unsafe.any():
             target[unsafe] = 0.0
             inp.target_velocity = target
             self.position, self.velocity, self.acceleration = before
+            self._synced = False
             self._run()
         return unsafe
+
+    def _surely_inside(self, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """Whether every DoF's time-optimal stop from the current state surely stays strictly inside
+        [lower, upper] (n,), by a bound on its excursion: the speed never exceeds v_peak = |v| + a²/(2j) (the
+        jerk-limited ramp of a to zero), and the stop lasts at most |a|/j + v_peak/a_max + a_max/j (a ramp
+        to zero, then a braking ramp-hold-ramp, the time-optimal stop being no longer than that feasible one),
+        so the excursion is at most v_peak times that time, here with a factor 1.5 to spare rounding."""
+        a = np.abs(self.acceleration)
+        peak = np.abs(self.velocity) + a * a * self._inv_2j
+        reach = 1.5 * peak * (a * self._inv_j + peak * self._inv_a + self._ramp)
+        return bool((self.position - reach > lower).all() and (self.position + reach < upper).all())
 
     def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""

@@ -67,9 +67,13 @@ class JointLimitConstraint(Constraint):
         self._inv_2j = 1.0 / (2.0 * j)
         self._inv_a = 1.0 / a
         self._inv_j = 1.0 / j
-        self._room = np.empty(2 * n)
-        self._toward = np.zeros(2 * n)
-        self._zeros = np.zeros(2 * n)
+        # A contiguous index is read and written through a slice: views, no fancy-index copies.
+        contiguous = n > 0 and self.index[-1] - self.index[0] == n - 1
+        self._sel = slice(int(self.index[0]), int(self.index[-1]) + 1) if contiguous else self.index
+        # Work buffers of the stacked sides, (2n,), reused every tick.
+        self._room, self._inside, self._B, self._D = (np.empty(2 * n) for _ in range(4))
+        self._toward, self._gained, self._step, self._t1, self._t2 = (np.empty(2 * n) for _ in range(5))
+        self._change = np.empty(2 * n)  # [s₁ − s₀; s₀ − s₁] on the bounded joints, from ``observe``
         self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
         self.weighting = weighting
@@ -88,30 +92,47 @@ class JointLimitConstraint(Constraint):
         if dt != self._dt:
             self._set_dt(dt)
         n = self.index.size
-        q = robot.q[self.index]
-        room, toward = self._room, self._toward
+        q = robot.q[self._sel]
+        room, inside, B, D = self._room, self._inside, self._B, self._D
         np.subtract(self._hi_margin, q, out=room[:n])
         np.subtract(q, self._lo_margin, out=room[n:])
-        inside = np.maximum(room, self._zeros)
+        np.maximum(room, 0.0, out=inside)
         if self._steps is None:
-            B, D = self._B0, inside
+            B[:] = self._B0
+            D[:] = inside
         else:
-            acc = (self._steps[1][self.index] - self._steps[0][self.index]) / (dt * dt)
-            np.maximum(acc, 0.0, out=toward[:n])
-            np.maximum(-acc, 0.0, out=toward[n:])
-            B = self._B0 + self._B1 * toward
-            gained = toward * toward * self._inv_2j  # speed still added while the acceleration is undone
-            D = np.maximum(inside - gained * (gained * self._inv_a + (self._half_a + toward) * self._inv_j),
-                           self._zeros)
+            toward, t1, t2 = self._toward, self._t1, self._t2
+            np.divide(self._change, dt * dt, out=toward)  # [acceleration; −acceleration]
+            np.maximum(toward, 0.0, out=toward)
+            np.multiply(self._B1, toward, out=B)
+            np.add(self._B0, B, out=B)
+            gained = np.multiply(toward, toward, out=self._gained)
+            np.multiply(gained, self._inv_2j, out=gained)  # speed still added while the acceleration is undone
+            np.add(self._half_a, toward, out=t1)
+            np.multiply(t1, self._inv_j, out=t1)
+            np.multiply(gained, self._inv_a, out=t2)
+            np.add(t2, t1, out=t1)
+            np.multiply(gained, t1, out=t1)
+            np.subtract(inside, t1, out=D)
+            np.maximum(D, 0.0, out=D)
         # Brakeable step (the positive root, cancellation-free) inside the margins; within a margin but inside
         # the limit, no step further toward it (a hard push back would override obstacle rows); beyond the
         # limit, the full way back, which the merge with the velocity box makes "back as fast as allowed".
+        step, t = self._step, self._t1
+        np.multiply(B, B, out=step)
+        np.multiply(self._k, D, out=t)
+        np.add(step, t, out=step)
+        np.sqrt(step, out=step)
+        np.add(B, step, out=step)
+        np.multiply(2.0, D, out=t)
+        np.divide(t, step, out=step)
         beyond = self._beyond
         np.less(self._hi, q, out=beyond[:n])
         np.less(q, self._lo, out=beyond[n:])
-        step = 2.0 * D / (B + np.sqrt(B * B + self._k * D)) + np.minimum(room, self._zeros) * beyond
-        self._upper[self.index] = step[:n]
-        self._lower[self.index] = -step[n:]
+        if beyond.any():  # else the term below is ±0 and adding it changes nothing
+            step += np.minimum(room, 0.0) * beyond
+        self._upper[self._sel] = step[:n]
+        self._lower[self._sel] = -step[n:]
         return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
@@ -131,6 +152,9 @@ class JointLimitConstraint(Constraint):
     def observe(self, step: np.ndarray) -> None:
         self._last_step = np.array(step, dtype=float)
         self._steps = (self._last_step if self._steps is None else self._steps[1], self._last_step)
+        n = self.index.size
+        np.subtract(self._steps[1][self._sel], self._steps[0][self._sel], out=self._change[:n])
+        np.negative(self._change[:n], out=self._change[n:])
 
     def reset(self) -> None:
         self._last_step = None
