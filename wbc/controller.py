@@ -238,7 +238,10 @@ class Controller:
         nv = robot.nv
         base = robot.group_indices.get("base")
         self._base = base if base is not None and base.size == 3 else None
-        self._joints = np.setdiff1d(np.arange(nv), self._base) if self._base is not None else np.arange(nv)
+        joints = np.setdiff1d(np.arange(nv), self._base) if self._base is not None else np.arange(nv)
+        # The arm, hip and neck joints: a slice when contiguous (views instead of fancy-index copies).
+        contiguous = joints.size > 0 and joints[-1] - joints[0] == joints.size - 1
+        self._joints = slice(int(joints[0]), int(joints[-1]) + 1) if contiguous else joints
         lim = robot.limits
         self._q_min, self._q_max = lim.q_min[self._joints], lim.q_max[self._joints]
         if self._base is not None:

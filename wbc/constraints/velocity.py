@@ -31,10 +31,17 @@ class VelocityLimit(Constraint):
     def __init__(self, robot: RobotModel, scale: float = 1.0, name: str | None = None) -> None:
         super().__init__(name)
         self.v_max = _scale(scale, f"{self.name}.scale") * robot.limits.velocity
+        self._dt = np.nan
+        self._bounds: Bounds | None = None
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
-        step = self.v_max * dt
-        return Bounds(-step, step, priority=VELOCITY_PRIORITY)
+        if dt != self._dt:  # the box only depends on dt: built once (read-only, the QP copies it)
+            step = self.v_max * dt
+            lower, upper = -step, step
+            lower.setflags(write=False)
+            upper.setflags(write=False)
+            self._bounds, self._dt = Bounds(lower, upper, priority=VELOCITY_PRIORITY), dt
+        return self._bounds
 
 
 class AccelerationLimit(Constraint):
