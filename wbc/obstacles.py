@@ -17,7 +17,8 @@ after the robot, so the robot stays the first body and qpos keeps the Pinocchio 
 test cannot rule out within ``cutoff``; for each pair it returns the signed distance (negative when
 penetrating), the world witness points, the unit normal and the distance Jacobian ∂d/∂q (1×nv)
 = ((p_a − p_b)/d)ᵀ (J_a − J_b), J_a, J_b the 3×nv point Jacobians of the witness points on their bodies
-(J_b = 0 for an obstacle), from the robot model's LOCAL_WORLD_ALIGNED body Jacobians.
+(J_b = 0 for an obstacle), from the robot model's WORLD joint Jacobians; the result keeps compact rows for
+the pairs within the cutoff (``DistanceQuery``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import math
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
+from itertools import compress
 from pathlib import Path
 from typing import Any
 
@@ -158,26 +161,53 @@ def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:
 
 @dataclass(frozen=True)
 class DistanceQuery:
-    """Result of ``Scene.query``: one row per pair of ``Scene.pairs`` (P pairs, nv joints).
+    """Result of ``Scene.query`` for P = len(``Scene.pairs``) pairs, nv joints.
 
-    active (K,): indices of the pairs within the cutoff; the other rows hold distance +inf and zeros.
-    distance (P,): signed distance in metres (negative when penetrating). witness_a, witness_b (P, 3): world
-    witness points on geom a (robot) and geom b (obstacle or other robot link). normal (P, 3): unit vector
-    (p_b − p_a)/d, along which moving b away from a increases d. jacobian (P, nv): ∂d/∂q = −normalᵀ(J_a − J_b).
-    Fresh arrays each query, so a result can be kept across ticks.
+    active (K,): ascending indices of the pairs within the cutoff. Compact rows, row r for pair active[r]:
+    active_distance (K,) signed distance in metres (negative when penetrating); active_points (K, 6) world
+    witness points p_a on geom a (robot, columns 0:3) and p_b on geom b (obstacle or other robot link, 3:6);
+    active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving b away from a increases d;
+    active_jacobian (K, nv) ∂d/∂q = −normalᵀ(J_a − J_b). ``distance`` (P,), ``witness_a``, ``witness_b``,
+    ``normal`` (P, 3) and ``jacobian`` (P, nv) are the same per pair, built on first access: +inf and zeros
+    outside the cutoff. Fresh arrays each query, so a result can be kept across ticks.
     """
 
-    distance: np.ndarray
-    witness_a: np.ndarray
-    witness_b: np.ndarray
-    normal: np.ndarray
-    jacobian: np.ndarray
     active: np.ndarray
+    active_distance: np.ndarray
+    active_points: np.ndarray
+    active_normal: np.ndarray
+    active_jacobian: np.ndarray
+    n_pairs: int
+
+    def _full(self, rows: np.ndarray, fill: float = 0.0) -> np.ndarray:
+        out = np.full((self.n_pairs, *rows.shape[1:]), fill)
+        out[self.active] = rows
+        return out
+
+    @cached_property
+    def distance(self) -> np.ndarray:
+        return self._full(self.active_distance, np.inf)
+
+    @cached_property
+    def witness_a(self) -> np.ndarray:
+        return self._full(self.active_points[:, :3])
+
+    @cached_property
+    def witness_b(self) -> np.ndarray:
+        return self._full(self.active_points[:, 3:])
+
+    @cached_property
+    def normal(self) -> np.ndarray:
+        return self._full(self.active_normal)
+
+    @cached_property
+    def jacobian(self) -> np.ndarray:
+        return self._full(self.active_jacobian)
 
     def nearest(self, among: np.ndarray | None = None) -> int | None:
         """Index of the nearest pair (among the pair indices ``among`` if given), None if none is in the cutoff."""
-        idx = self.active if among is None else self.active[np.isin(self.active, among)]
-        return None if idx.size == 0 else int(idx[np.argmin(self.distance[idx])])
+        rows = np.arange(self.active.size) if among is None else np.flatnonzero(np.isin(self.active, among))
+        return None if rows.size == 0 else int(self.active[rows[np.argmin(self.active_distance[rows])]])
 
 
 class Scene:
@@ -226,70 +256,89 @@ class Scene:
             for joint in robot.model.supports[frame.parentJoint][1:]:
                 self._support[i, robot.model.joints[joint].idx_v] = 1.0
         slot = {b: i for i, b in enumerate(bodies)} | {0: len(bodies)}
-        self._slot_a = np.array([slot[int(m.geom_bodyid[g])] for g in self._geom_a], dtype=int)
-        self._slot_b = np.array([slot[int(m.geom_bodyid[g])] for g in self._geom_b], dtype=int)
+        slot_a = [slot[int(m.geom_bodyid[g])] for g in self._geom_a]
+        slot_b = [slot[int(m.geom_bodyid[g])] for g in self._geom_b]
+        # Both witness points lie on one line along the normal, so both carry the same 6-vector row
+        # [u, −(u × p)] and the pair's Jacobian is that row times J masked by support_a − support_b.
+        self._support_diff = self._support[slot_a] - self._support[slot_b]
         # Broad phase: a lower bound on each pair's distance from the robot geom's bounding sphere and, for a
         # static obstacle, its world-axes bounding box (the loose bounding sphere of a flat table would
-        # keep every robot geom a candidate).
+        # keep every robot geom a candidate). The pair is a candidate if ‖max(|c_a − c_b| − half_b, 0)‖²
+        # < (cutoff + radius)².
         self.data.qpos[:] = robot.q_home
         mujoco.mj_kinematics(m, self.data)
         static = m.geom_bodyid[self._geom_b] == 0
         R_b = self.data.geom_xmat[self._geom_b].reshape(-1, 3, 3)
         self._half_b = np.where(static[:, None], np.einsum("kij,kj->ki", np.abs(R_b), m.geom_aabb[self._geom_b, 3:]),
                                 0.0)
-        self._radius = m.geom_rbound[self._geom_a] + np.where(static, 0.0, m.geom_rbound[self._geom_b])
-        self._xpos = self.data.geom_xpos
+        radius = m.geom_rbound[self._geom_a] + np.where(static, 0.0, m.geom_rbound[self._geom_b])
+        self._reach2 = (self.cutoff + radius) ** 2
         P = len(self.pairs)
+        # c_a − c_b for every pair as one matmul on the geom centres.
+        self._centre_diff = np.zeros((P, m.ngeom))
+        self._centre_diff[np.arange(P), self._geom_a] += 1.0
+        self._centre_diff[np.arange(P), self._geom_b] -= 1.0
+        self._gap = np.zeros((P, 3))
         self._fromto = np.zeros((P, 6))
-        self._rows = [self._fromto[k] for k in range(P)]
-        self._ids = list(zip(self._geom_a.tolist(), self._geom_b.tolist(), strict=True))
-        self._raw = np.zeros(P)
+        self._calls = [(k, int(a), int(b), self._fromto[k]) for k, (a, b) in enumerate(zip(self._geom_a, self._geom_b,
+                                                                                          strict=True))]
 
     def query(self, q: np.ndarray) -> DistanceQuery:
-        """Distances, witness points, normals and distance Jacobians of every pair at q (nq,).
+        """Distances, witness points, normals and distance Jacobians of the pairs within the cutoff at q (nq,).
 
         Updates the robot model to q (a no-op if it is already there) and runs one mj_kinematics.
         """
         self.robot.update(q)
-        m, d = self.model, self.data
+        return self.query_current()
+
+    def query_current(self) -> DistanceQuery:
+        """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller."""
+        m, d, cutoff, distance = self.model, self.data, self.cutoff, mujoco.mj_geomDistance
         d.qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
-        gap = np.maximum(np.abs(self._xpos[self._geom_a] - self._xpos[self._geom_b]) - self._half_b, 0.0)
-        lower = np.sqrt(np.einsum("ki,ki->k", gap, gap)) - self._radius
-        candidates = np.flatnonzero(lower < self.cutoff)
-        fromto, raw, rows, ids, cutoff = self._fromto, self._raw, self._rows, self._ids, self.cutoff
-        for k in candidates.tolist():
-            ga, gb = ids[k]
-            raw[k] = mujoco.mj_geomDistance(m, d, ga, gb, cutoff, rows[k])
-        active = candidates[raw[candidates] < cutoff]
-        ft, dist = fromto[active], raw[active]
-        e = ft[:, :3] - ft[:, 3:]
-        # (p_a − p_b)/d is the gradient direction for either sign of d (MuJoCo's segment runs from geom a
-        # to geom b, |p_a − p_b| = |d|); when the geoms just touch, use the direction between the centres.
+        gap = np.matmul(self._centre_diff, d.geom_xpos, out=self._gap)
+        np.abs(gap, out=gap)
+        gap -= self._half_b
+        np.maximum(gap, 0.0, out=gap)
+        gap *= gap
+        candidates = compress(self._calls, (gap.sum(axis=1) < self._reach2).tolist())
+        active, dist = [], []
+        for k, ga, gb, row in candidates:
+            r = distance(m, d, ga, gb, cutoff, row)
+            if r < cutoff:
+                active.append(k)
+                dist.append(r)
+        idx = np.array(active, dtype=int)
+        K = idx.size
+        ft = self._fromto[idx]
+        dist = np.array(dist)
+        # w = [e, p_b × p_a] / d = [u, −(u × p_a)] with e = p_a − p_b, u = e/d: the gradient direction for
+        # either sign of d (MuJoCo's segment runs from geom a to geom b, |e| = |d|).
+        w = np.empty((K, 6))
+        np.subtract(ft[:, :3], ft[:, 3:], out=w[:, :3])
+        g = ft[:, _CROSS]
+        np.multiply(g[:, :3], g[:, 3:6], out=w[:, 3:])
+        np.multiply(g[:, 6:9], g[:, 9:], out=g[:, :3])
+        w[:, 3:] -= g[:, :3]
         touching = np.abs(dist) <= 1e-9
         if touching.any():
-            c = self._xpos[self._geom_a[active]] - self._xpos[self._geom_b[active]]
+            # The geoms just touch: use the direction between the centres, through the contact point.
+            c = d.geom_xpos[self._geom_a[idx]] - d.geom_xpos[self._geom_b[idx]]
             c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
-            e = np.where(touching[:, None], c, e)
-            dist = np.where(touching, 1.0, dist)
-        u = e / dist[:, None]
-        # ∂d/∂q = uᵀ(J_a − J_b) with J_p = (J_v − [p]× J_ω)·support(body): rows uᵀJ_v − (u × p)ᵀ J_ω.
-        J_world = self.robot.data.J
-        points = ft.reshape(-1, 2, 3)
-        u2 = u[:, None, :]
-        u_cross_p = u2[..., _NEXT] * points[..., _PREV] - u2[..., _PREV] * points[..., _NEXT]
-        linear = u @ J_world[:3]
-        angular = (u_cross_p.reshape(-1, 3) @ J_world[3:]).reshape(active.size, 2, self.robot.nv)
-        jacobian = ((linear - angular[:, 0]) * self._support[self._slot_a[active]]
-                    - (linear - angular[:, 1]) * self._support[self._slot_b[active]])
-        P, nv = len(self.pairs), self.robot.nv
-        out = DistanceQuery(np.full(P, np.inf), np.zeros((P, 3)), np.zeros((P, 3)), np.zeros((P, 3)),
-                            np.zeros((P, nv)), active)
-        out.distance[active], out.witness_a[active], out.witness_b[active] = raw[active], ft[:, :3], ft[:, 3:]
-        out.normal[active], out.jacobian[active] = -u, jacobian
-        return out
+            p_a = ft[:, :3]
+            cross = c[:, _NEXT] * p_a[:, _PREV] - c[:, _PREV] * p_a[:, _NEXT]
+            w[touching] = np.hstack([c, -cross])[touching]
+            w[~touching] /= dist[~touching, None]
+        else:
+            w /= dist[:, None]
+        # ∂d/∂q = uᵀ(J_a − J_b) with J_p = (J_v − [p]× J_ω)·support(body), from Pinocchio's WORLD data.J.
+        jacobian = w @ self.robot.data.J
+        jacobian *= self._support_diff[idx]
+        return DistanceQuery(idx, dist, ft, -w[:, :3], jacobian, len(self.pairs))
 
 
+# Columns of a fromto row (p_a, p_b) for (p_b × p_a)_i = pb_{i+1} pa_{i+2} − pb_{i+2} pa_{i+1}.
+_CROSS = np.array([4, 5, 3, 2, 0, 1, 5, 3, 4, 1, 2, 0])
 # Index rotations for a row-wise cross product: (a × b)_i = a_{i+1} b_{i+2} − a_{i+2} b_{i+1}.
 _NEXT = np.array([1, 2, 0])
 _PREV = np.array([2, 0, 1])

@@ -76,50 +76,81 @@ class ObstacleConstraint(Constraint):
         self.pairs = np.concatenate(pairs).astype(int)
         self._selected = np.zeros(len(scene.pairs), dtype=bool)
         self._selected[self.pairs] = True
+        self._every_pair = bool(self._selected.all())
         self.reset()
         self._v_max = scene.robot.limits.velocity
-        self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)
+        self._labels = [f"{a}|{b}" for a, b in scene.pairs]
         self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
         self._h = np.zeros(max(self.pairs.size, 1))
+        self._dt = None
 
     def distances(self, robot: RobotModel):
         """This tick's ``DistanceQuery`` (one scene query per configuration, shared with the metric)."""
-        if self._query is None or not np.array_equal(self._query_q, robot.q):
-            self._query = self.scene.query(robot.q)
-            self._query_q = robot.q.copy()
+        key = robot.q.tobytes()
+        if self._query is None or key != self._query_key:
+            # The constraint API hands over a robot already updated to robot.q: skip the scene's update.
+            self._query = self.scene.query_current() if robot is self.scene.robot else self.scene.query(robot.q)
+            self._query_key = key
         return self._query
 
-    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
+    def _pairs(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This constraint's pairs within the cutoff: pair indices, distances (m), distance Jacobians."""
         query = self.distances(robot)
-        active = query.active[self._selected[query.active]]
-        if active.size == 0:
-            return None
-        d = query.distance[active]
-        d_stop = self.d_s + self.lag_margin
-        gap = d - d_stop
-        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root; 0 for gap ≤ 0).
+        if self._every_pair:
+            return query.active, query.active_distance, query.active_jacobian
+        mine = self._selected[query.active]
+        return query.active[mine], query.active_distance[mine], query.active_jacobian[mine]
+
+    def _set_dt(self, dt: float) -> None:
         a, j = self.deceleration, self.jerk
-        B = 1.0 + a / (2.0 * j * dt)
-        g = np.maximum(gap, 0.0)
-        brake = 2.0 * g / (B + np.sqrt(B * B + (2.0 / (a * dt * dt)) * g))
+        d_stop = self.d_s + self.lag_margin
+        self._B = 1.0 + a / (2.0 * j * dt)
+        self._c = 2.0 / (a * dt * dt)
         # Following the damper asks a deceleration up to ξ²/(d_i − d_stop) on entry: cap ξ so that it stays
         # within the braking deceleration, or a fast joint entering d_i makes the QP infeasible.
-        gain = min(self.gain, np.sqrt(a * (self.d_i - d_stop)))
-        damper = (gain * dt / (self.d_i - d_stop)) * gap  # negative below d_stop: separate
-        outside = d >= self.d_i
-        damper[outside] = np.inf
-        h = np.minimum(brake, damper)
+        gain = min(self.gain, float(np.sqrt(a * (self.d_i - d_stop))))
+        self._k = gain * dt / (self.d_i - d_stop)
+        self._v_dt = self._v_max * dt
+        self._dt = dt
+
+    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
+        active, dist, jac = self._pairs(robot)
+        if dist.size == 0:
+            return None
+        if dt != self._dt:
+            self._set_dt(dt)
+        d_stop, B, c = self.d_s + self.lag_margin, self._B, self._c
+        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root; 0 for gap ≤ 0).
+        g = np.subtract(dist, d_stop)
+        np.maximum(g, 0.0, out=g)
+        root = np.multiply(g, c)
+        root += B * B
+        np.sqrt(root, out=root)
+        root += B
+        g *= 2.0
+        brake = np.divide(g, root, out=g)
         # A pair needs a row where the damper acts or where braking could bind a fast approach, and only if
-        # the velocity limits allow an approach that fast at all.
-        fastest = np.abs(query.jacobian[active]) @ self._v_max * dt
-        keep = (~outside | (brake < self.max_approach_speed * dt)) & (h < fastest)
-        near = active[keep]
-        m = near.size
+        # the velocity limits allow an approach that fast at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
+        fastest = np.abs(jac) @ self._v_dt
+        inside = dist < self.d_i
+        # Outside d_i, h = brake: keep if brake < min(fastest, max approach); inside, decided per pair below.
+        candidates = np.flatnonzero(inside | (brake < np.minimum(fastest, self.max_approach_speed * dt)))
+        if candidates.size == 0:
+            return None
+        keep, bounds, k = [], [], self._k
+        for r, d, b, v in zip(candidates.tolist(), dist[candidates].tolist(), brake[candidates].tolist(),
+                              fastest[candidates].tolist(), strict=True):
+            h = min(b, k * (d - d_stop)) if d < self.d_i else b  # the damper is negative below d_stop: separate
+            if h < v:
+                keep.append(r)
+                bounds.append(h)
+        m = len(keep)
         if m == 0:
             return None
-        np.negative(query.jacobian[near], out=self._rows[:m])
-        self._h[:m] = h[keep]
-        return Rows(self._rows[:m], self._h[:m], tuple(self._labels[near]))
+        np.negative(jac[keep], out=self._rows[:m])
+        self._h[:m] = bounds
+        labels = self._labels
+        return Rows(self._rows[:m], self._h[:m], tuple(labels[i] for i in active[keep].tolist()))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
@@ -127,24 +158,32 @@ class ObstacleConstraint(Constraint):
         the generic functions cost several times more per tick)."""
         if not self.weighting:
             return None
-        query = self.distances(robot)
-        active = query.active[self._selected[query.active]]
-        if active.size == 0:
+        _, dist, jac = self._pairs(robot)
+        if dist.size == 0:
             return None
         p = self.penalty
-        d_eff = np.maximum(query.distance[active] - p.d_min, D_EFF_MIN)
-        fprime = -p.rho * np.exp(-p.alpha * d_eff) * d_eff**-p.beta * (p.alpha + p.beta / d_eff)
-        grad = fprime @ query.jacobian[active]
-        weight = np.minimum(1.0 + np.abs(grad), WEIGHT_CAP)
+        d_eff = np.maximum(dist - p.d_min, D_EFF_MIN)
+        # f′ = −ρ e^{−α d} d^{−β} (α + β/d); −ρ is applied to the (nv,) gradient.
+        inv = np.divide(1.0, d_eff)
+        fprime = np.multiply(d_eff, -p.alpha)
+        np.exp(fprime, out=fprime)
+        fprime *= inv if p.beta == 1.0 else inv**p.beta
+        inv *= p.beta
+        inv += p.alpha
+        fprime *= inv
+        grad = fprime @ jac
+        grad *= -p.rho
+        weight = np.abs(grad)
+        weight += 1.0
+        np.minimum(weight, WEIGHT_CAP, out=weight)
         if self._last_step is not None:
             weight[self._last_step * grad < 0.0] = 1.0  # this joint's last motion lowered the potential
         return weight
 
     def minimum_distance(self, robot: RobotModel) -> float:
         """Smallest signed distance over this constraint's pairs, m (inf if none is within the cutoff)."""
-        query = self.distances(robot)
-        active = query.active[self._selected[query.active]]
-        return float(query.distance[active].min()) if active.size else float("inf")
+        dist = self._pairs(robot)[1]
+        return float(dist.min()) if dist.size else float("inf")
 
     def observe(self, step: np.ndarray) -> None:
         self._last_step = np.array(step, dtype=float)
