@@ -57,14 +57,20 @@ def selection_objective(nv: int, indices: np.ndarray, e: np.ndarray, weight: flo
                         lm_damping: float) -> Objective:
     """The objective of a task whose Jacobian selects the joints ``indices`` (J = rows of I): JᵀWJ is
     diagonal, so it is filled directly instead of through the (k, nv) products of the generic formula."""
-    w = np.broadcast_to(weight, e.shape)
-    d = np.zeros(nv)
-    d[indices] = w
+    w = weight if np.ndim(weight) == 0 else np.asarray(weight)
+    H = np.zeros((nv, nv))
     c = np.zeros(nv)
     c[indices] = gain * w * e
+    diagonal = H.reshape(-1)[::nv + 1]  # a view: writes go to H's diagonal
+    diagonal[indices] = w
     if lm_damping > 0.0:
-        d += lm_damping * float(e @ (w * e))
-    return Objective(np.diag(d), c)
+        diagonal += lm_damping * float(e @ (w * e))
+    return Objective(H, c)
+
+
+def add_to_diagonal(H: np.ndarray, value: float) -> None:
+    """H += value·I in place, for a square C-contiguous H (the LM damping term μI)."""
+    H.reshape(-1)[::H.shape[0] + 1] += value
 
 
 class Task(ABC):
@@ -94,10 +100,19 @@ class Task(ABC):
 
     @weight.setter
     def weight(self, value: float | np.ndarray) -> None:
-        arr = np.asarray(value, dtype=float)
+        arr = np.array(value, dtype=float)
         if arr.ndim > 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0):
             raise InputError(f"{self.name}.weight = {value!r}: expected a non-negative number or vector")
+        # a private read-only copy, so the per-row √W cached from it (``row_sqrt_weights``) cannot go stale
+        arr.setflags(write=False)
         self._weight = float(arr) if arr.ndim == 0 else arr
+
+    def row_sqrt_weights(self, k: int) -> np.ndarray:
+        """√W as a (k,) vector, recomputed only after ``weight`` is set (the fast objectives need it every tick)."""
+        if getattr(self, "_sqrt_weight_of", None) is not self._weight:
+            self._sqrt_weight = np.sqrt(np.broadcast_to(self._weight, (k,)))
+            self._sqrt_weight_of = self._weight
+        return self._sqrt_weight
 
     @property
     def lm_damping(self) -> float:
@@ -129,5 +144,5 @@ class Task(ABC):
         H = J.T @ WJ
         c = self.gain * (WJ.T @ e)
         if self.lm_damping > 0.0:
-            H[np.diag_indices_from(H)] += self.lm_damping * float(e @ (w * e))
+            add_to_diagonal(H, self.lm_damping * float(e @ (w * e)))
         return Objective(H, c)

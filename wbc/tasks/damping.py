@@ -28,6 +28,7 @@ class DampingTask(Task):
         self.nv = robot.nv
         self._J = np.eye(robot.nv)
         self._J.setflags(write=False)
+        self._objective_of: float | np.ndarray | None = None  # the weight the cached objective was built for
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return np.zeros(self.nv)
@@ -36,4 +37,12 @@ class DampingTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        return Objective(np.diag(np.broadcast_to(self.weight, (self.nv,)).astype(float)), np.zeros(self.nv))
+        # The objective depends on the weight only: built once per weight, read-only, so callers may add it
+        # into their own arrays every tick but cannot alter the cached term.
+        if self._objective_of is not self.weight:
+            H = np.diag(np.broadcast_to(self.weight, (self.nv,)).astype(float))
+            c = np.zeros(self.nv)
+            H.setflags(write=False)
+            c.setflags(write=False)
+            self._objective, self._objective_of = Objective(H, c), self.weight
+        return self._objective

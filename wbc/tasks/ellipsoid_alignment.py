@@ -35,10 +35,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wbc.analysis.hessian import ChainHessian
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Task, finite_array, joint_weight_scale
+from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array, joint_weight_scale
+
+_EYE3 = np.eye(3)
+_AXIS_ONLY = np.array([1.0, 0.0])
+# Row gathers for the cross products of ``_evaluate``: 3-vectors cyclically shifted by one, then by two,
+# of the two stacked S blocks (rows [S_axis; S_ρ]) and of the chain Jacobian's [a; ω] blocks.
+_SHIFTED = np.array([1, 2, 0, 4, 5, 3, 2, 0, 1, 5, 3, 4])
+_SHIFTED_AW = _SHIFTED
+_OMEGA_FIRST = np.array([3, 4, 5, 0, 1, 2])
 
 
 def _unit(value: object, field: str) -> np.ndarray:
@@ -88,7 +95,10 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        self._hessian = ChainHessian(self.path_indices, self.chain_indices, angular=False)
+        # for every joint k, how many chain joints come before it on the path (joints are in path order)
+        self._split = np.searchsorted(self.chain_indices, np.arange(self.nv))
+        self._prefix = np.zeros((2, 2, 3, self.chain_indices.size + 1))  # column 0 stays 0: the empty sum
+        self._S = np.empty((6, 3))
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
@@ -105,6 +115,7 @@ class EllipsoidAlignmentTask(Task):
                 previous = u
             theta = _unit(blend, f"{self.name}.direction (blended with the preview)")
         self.direction = theta
+        self._theta_outer = np.outer(theta, theta)
 
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each ≥ 1 (method.md 3), or None for W = I."""
@@ -112,51 +123,81 @@ class EllipsoidAlignmentTask(Task):
 
     def measures(self, robot: RobotModel) -> tuple[float, float]:
         """(S, ρ): the similarity index θ̂ᵀv₁ (method.md 7, of the possibly penalised ellipsoid) and ρ."""
-        c, rho, _, _ = self._evaluate(robot)
+        c, rho, _ = self._evaluate(robot)
         return c, rho
 
-    def _evaluate(self, robot: RobotModel) -> tuple[float, float, np.ndarray, np.ndarray]:
-        """(θ̂ᵀv₁, ρ, ∂e_axis/∂q_path (p,), ∂ρ/∂q_path (p,)) at the robot's configuration."""
+    def _evaluate(self, robot: RobotModel) -> tuple[float, float, np.ndarray]:
+        """(θ̂ᵀv₁ ≥ 0, ρ, [∂e_axis/∂q; ∂ρ/∂q] (2, nv)) at the robot's configuration.
+
+        Both rows are contractions ⟨H̃_k, S J̃_v⟩ of the scaled Hessian H̃_k = ∂J̃_v/∂q_k with a symmetric
+        S (3, 3), because xᵀ(∂A/∂q_k)y = ⟨H̃_k, (xyᵀ + yxᵀ)J̃_v⟩ (module docstring):
+            e_axis: S = −2(θ̂ᵀv₁)(y v₁ᵀ + v₁ yᵀ),  y = Σ_{i≥2} (θ̂ᵀv_i) v_i / gap_i
+            ρ:      S = 2(θ̂θ̂ᵀ tr A − θ̂ᵀAθ̂ I)/(tr A)²
+        With M = S J̃_v (3, m) and the cross-product Hessian of method.md 8 this is, for every joint k,
+            ⟨H̃_k, M⟩ = ω_k · Σ_{i ≽ k} (ã_i × M_i) + a_k · Σ_{i ≺ k} (M_i × ω̃_i)
+        (ã_i, ω̃_i the chain's scaled columns; ω_k, a_k the hand Jacobian's, zero off the path): prefix sums
+        over the chain, so the (p, 3, m) Hessian is never formed.
+        """
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         theta = self.direction
-        J_path = robot.jacobian(self.frame)[:, self.path_indices]
-        H_v = self._hessian(J_path)  # (p, 3, m)
-        J_v = J_path[:3, self._hessian.sub]  # (3, m)
+        J = robot.jacobian(self.frame)
+        J_chain = J[:, self.chain_indices]  # [ã; ω̃] (6, m), a copy
         if self._scale is not None:
-            H_v = H_v * self._scale
-            J_v = J_v * self._scale
-        A = J_v @ J_v.T
-        lam, vec = np.linalg.eigh(A)
-        lam, vec = lam[::-1], vec[:, ::-1]
-        trace = float(lam.sum())
+            J_chain *= self._scale
+        J_v = J_chain[:3]
+        lam, vec = np.linalg.eigh(np.dot(J_v, J_v.T))  # ascending: λ₃, λ₂, λ₁
+        lam3, lam2, lam1 = lam.tolist()
+        trace = lam1 + lam2 + lam3
         if trace <= 0.0:  # J_v = 0: no ellipsoid, nothing to differentiate
-            zeros = np.zeros(self.path_indices.size)
-            return 0.0, 0.0, zeros, zeros
+            return 0.0, 0.0, np.zeros((2, self.nv))
         # every term below is even in each v_i, so no sign fixing is needed until c is returned
-        X = np.concatenate((theta[:, None], vec), axis=1)  # (3, 4): θ̂, v₁, v₂, v₃
-        # T[k, a, b] = X_aᵀ H_k J_vᵀ X_b, so X_aᵀ (∂A/∂q_k) X_b = T[k, a, b] + T[k, b, a]
-        T = (X.T @ H_v) @ (J_v.T @ X)
-        dA = T + T.transpose(0, 2, 1)
-        cos = theta @ vec  # θ̂ᵀv_i (3,)
-        gaps = np.maximum(lam[0] - lam[1:], self.gap_floor * lam[0])
-        d_axis = (-2.0 * cos[0]) * (dA[:, 2:, 1] @ (cos[1:] / gaps))
-        num = float(cos * cos @ lam)  # θ̂ᵀAθ̂
-        d_trace = dA[:, 1, 1] + dA[:, 2, 2] + dA[:, 3, 3]  # tr ∂A in the eigenbasis
-        d_rho = (dA[:, 0, 0] * trace - num * d_trace) / trace**2
-        return abs(float(cos[0])), num / trace, d_axis, d_rho
+        cos3, cos2, cos1 = np.dot(theta, vec).tolist()
+        floor = self.gap_floor * lam1
+        num = cos1 * cos1 * lam1 + cos2 * cos2 * lam2 + cos3 * cos3 * lam3  # θ̂ᵀAθ̂
+        v1 = vec[:, 2]
+        y = np.dot(vec[:, :2], [cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)])
+        yv = np.outer(y, v1)
+        S = self._S  # rows [S_axis; S_ρ] (6, 3)
+        np.multiply(yv + yv.T, -2.0 * cos1, out=S[:3])
+        np.subtract(self._theta_outer * (2.0 / trace), (2.0 * num / trace**2) * _EYE3, out=S[3:])
+        # M and its rows cyclically shifted by one and two, so the cross products are elementwise products
+        M = np.dot(S[_SHIFTED], J_v).reshape(2, 2, 3, -1)
+        shifted = J_chain[_SHIFTED_AW].reshape(2, 2, 1, 3, -1)  # [ã; ω̃] shifted by one, by two
+        # Z[t, n] = x_t × M_n for x_0 = ã, x_1 = ω̃ (m columns); c[r] = x[r+1] m[r+2] − x[r+2] m[r+1]
+        Z = shifted[0] * M[1] - shifted[1] * M[0]
+        C = self._prefix
+        np.cumsum(Z, axis=-1, out=C[..., 1:])  # C[..., j] = Σ over the first j chain joints
+        below = C[..., self._split]  # (2, 2, 3, nv): Σ_{i ≺ k}
+        # ω_k·(Σ_all − Σ_{i≺k})(ã × M) − a_k·Σ_{i≺k}(ω̃ × M), since M_i × ω̃_i = −ω̃_i × M_i
+        rows = np.dot(C[0, :, :, -1], J[3:]) - np.einsum("trk,tnrk->nk", J[_OMEGA_FIRST].reshape(2, 3, -1), below)
+        return abs(cos1), num / trace, rows
+
+    def _rows(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(e (2,), the two Jacobian rows (2, nv), whether the ρ row's Jacobian is active)."""
+        c, rho, rows = self._evaluate(robot)
+        e_rho = min(rho - self.rho_target, 0.0)
+        return np.array([1.0 - c * c, e_rho]), rows, self.hold_elongation or e_rho < 0.0
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-        c, rho, d_axis, d_rho = self._evaluate(robot)
-        e_rho = min(rho - self.rho_target, 0.0)
-        J = np.zeros((2, self.nv))
-        J[0, self.path_indices] = d_axis
-        if self.hold_elongation or e_rho < 0.0:
-            J[1, self.path_indices] = d_rho
-        return np.array([1.0 - c * c, e_rho]), J
+        e, J, rho_active = self._rows(robot)
+        if not rho_active:
+            J[1] = 0.0
+        return e, J
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
 
     def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[1]
+
+    def compute_qp_objective(self, robot: RobotModel) -> Objective:
+        e, J, rho_active = self._rows(robot)
+        sw = self.row_sqrt_weights(2)
+        Jt = J * (sw if rho_active else sw * _AXIS_ONLY)[:, None]  # √W J (2, nv)
+        H = np.dot(Jt.T, Jt)
+        sw_e = sw * e
+        c = np.dot(self.gain * sw_e, Jt)
+        if self.lm_damping > 0.0:
+            add_to_diagonal(H, self.lm_damping * float(np.dot(sw_e, sw_e)))
+        return Objective(H, c)

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Task, finite_array
+from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array
 
 POSE_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
 _ROTATION_TOL = 1e-6
@@ -69,6 +69,52 @@ def pose_error_and_jacobian(R: np.ndarray, p: np.ndarray, J: np.ndarray, R_targe
     e_R = pin.log3(R_err)
     J_R = pin.Jlog3(R_err).T @ J[3:]
     return np.concatenate((e_p, e_R)), np.concatenate((J_p, J_R))
+
+
+class PoseObjective:
+    """The QP term ‖√W (J_e Δq + gain·e)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
+
+    With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``), J_e = L·Ω·J where
+    Ω (6, 6) optionally rotates J into those axes (``RelativeFrameTask``) and L = blkdiag(I₃, Jlog₃(R_err)ᵀ)
+    (module docstring). One 6×6 row transform B = √W·L·Ω, one product Ã = B J (k, nv), then H = ÃᵀÃ
+    (symmetric by construction) and c = gain·Ãᵀ(√W e): the fewest NumPy calls per tick. The buffers
+    belong to one task, so one instance per task.
+    """
+
+    def __init__(self, rows: slice) -> None:
+        self.rows = rows
+        self._B = np.zeros((6, 6))  # off-diagonal blocks stay zero: position and rotation are decoupled
+        self._e = np.empty(6)
+        self._sw: np.ndarray | None = None  # the √W (k,) that ``_sw_col`` and B's constant blocks were set from
+
+    def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
+                 p_target: np.ndarray, rotation: np.ndarray | None = None) -> Objective:
+        """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω]; ``rotation``
+        (3, 3) is Ω's block (J's axes to the error's axes), None for the identity."""
+        rows, B, e = self.rows, self._B, self._e
+        sw = task.row_sqrt_weights(rows.stop - rows.start)
+        if sw is not self._sw:  # the weight was set: refresh what depends on it only
+            self._sw, self._sw_col = sw, np.zeros((6, 1))
+            self._sw_col[rows, 0] = sw
+            B[:3, :3] = np.diag(self._sw_col[:3, 0])
+        if rows.start == 0:
+            np.subtract(p, p_target, out=e[:3])
+            if rotation is not None:
+                np.multiply(self._sw_col[:3], rotation, out=B[:3, :3])
+        if rows.stop == 6:
+            R_err = np.dot(R, R_target.T)
+            e[3:] = pin.log3(R_err)
+            L = pin.Jlog3(R_err).T
+            if rotation is not None:
+                L = np.dot(L, rotation)
+            np.multiply(self._sw_col[3:], L, out=B[3:, 3:])
+        Jt = np.dot(B[rows], J)  # √W J_e (k, nv)
+        H = np.dot(Jt.T, Jt)
+        sw_e = sw * e[rows]
+        c = np.dot(task.gain * sw_e, Jt)
+        if task.lm_damping > 0.0:
+            add_to_diagonal(H, task.lm_damping * float(np.dot(sw_e, sw_e)))
+        return Objective(H, c)
 
 
 def row_weights(position_weight: float | np.ndarray, orientation_weight: float | np.ndarray, rows: slice,
@@ -115,6 +161,7 @@ class FrameTask(Task):
                          name)
         self.p_world_target: np.ndarray | None = None
         self.R_world_target: np.ndarray | None = None
+        self._objective = PoseObjective(self._rows)
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target as ``pin.SE3`` T_world_target, or a position (3,) with an optional rotation (3, 3).
@@ -143,6 +190,12 @@ class FrameTask(Task):
         T_world_frame = robot.placement(self.frame)
         return pose_error_and_jacobian(T_world_frame.rotation, T_world_frame.translation,
                                        robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
+
+    def compute_qp_objective(self, robot: RobotModel) -> Objective:
+        p_world_target, R_world_target = self._target()
+        T_world_frame = robot.placement(self.frame)
+        return self._objective(self, T_world_frame.rotation, T_world_frame.translation, robot.jacobian(self.frame),
+                               R_world_target, p_world_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]

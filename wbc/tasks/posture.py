@@ -42,6 +42,7 @@ class PostureTask(Task):
         self.nv = robot.nv
         self._J = np.eye(robot.nv)[self.indices]
         self._J.setflags(write=False)
+        self._H_of: float | np.ndarray | None = None  # the weight the cached H was built for
         self.q_target = robot.q_home.copy()
         if target is not None:
             self.set_target(target)
@@ -61,5 +62,14 @@ class PostureTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        return selection_objective(self.nv, self.indices, self.compute_error(robot), self.weight, self.gain,
-                                   self.lm_damping)
+        e = robot.q[self.indices] - self.q_target[self.indices]
+        if self.lm_damping > 0.0:  # μ = lm·‖√W e‖² moves H every tick
+            return selection_objective(self.nv, self.indices, e, self.weight, self.gain, self.lm_damping)
+        # Without LM damping H = diag(W on S) depends on the weight only: built once per weight, read-only.
+        if self._H_of is not self.weight:
+            self._H = selection_objective(self.nv, self.indices, e, self.weight, 0.0, 0.0).H
+            self._H.setflags(write=False)
+            self._H_of = self.weight
+        c = np.zeros(self.nv)
+        c[self.indices] = self.gain * self.weight * e
+        return Objective(self._H, c)
