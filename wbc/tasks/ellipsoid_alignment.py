@@ -39,12 +39,12 @@ from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array, joint_weight_scale
 
-_EYE3 = np.eye(3)
 _AXIS_ONLY = np.array([1.0, 0.0])
-# Row gathers for the cross products of ``_evaluate``: 3-vectors cyclically shifted by one, then by two,
-# of the two stacked S blocks (rows [S_axis; S_ρ]) and of the chain Jacobian's [a; ω] blocks.
-_SHIFTED = np.array([1, 2, 0, 4, 5, 3, 2, 0, 1, 5, 3, 4])
-_SHIFTED_AW = _SHIFTED
+# ε as (3, 9): (x × m)_r = Σ_{s,u} ε_rsu x_s m_u with (s, u) flattened
+_LEVI_CIVITA = np.zeros((3, 9))
+for _r, _s, _u in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI_CIVITA[_r, 3 * _s + _u], _LEVI_CIVITA[_r, 3 * _u + _s] = 1.0, -1.0
+# [ω; a] rows of a Jacobian, for the two sums of ``_evaluate``
 _OMEGA_FIRST = np.array([3, 4, 5, 0, 1, 2])
 
 
@@ -95,10 +95,10 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        # for every joint k, how many chain joints come before it on the path (joints are in path order)
-        self._split = np.searchsorted(self.chain_indices, np.arange(self.nv))
-        self._prefix = np.zeros((2, 2, 3, self.chain_indices.size + 1))  # column 0 stays 0: the empty sum
-        self._S = np.empty((6, 3))
+        # [i ≽ k; −(i ≺ k)] for chain joint i and joint k (velocity order is path order), shape (2, 1, m, nv);
+        # the sign is the one of M_i × ω̃_i = −ω̃_i × M_i
+        at_or_after = self.chain_indices[:, None] >= np.arange(self.nv)[None, :]
+        self._masks = np.stack((at_or_after, -1.0 * ~at_or_after))[:, None].astype(float)
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
@@ -115,7 +115,7 @@ class EllipsoidAlignmentTask(Task):
                 previous = u
             theta = _unit(blend, f"{self.name}.direction (blended with the preview)")
         self.direction = theta
-        self._theta_outer = np.outer(theta, theta)
+        self._theta_outer = np.outer(theta, theta).tolist()
 
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
         """Frozen joint-limit weights W = diag(weights) (nv,), each ≥ 1 (method.md 3), or None for W = I."""
@@ -155,22 +155,24 @@ class EllipsoidAlignmentTask(Task):
         cos3, cos2, cos1 = np.dot(theta, vec).tolist()
         floor = self.gap_floor * lam1
         num = cos1 * cos1 * lam1 + cos2 * cos2 * lam2 + cos3 * cos3 * lam3  # θ̂ᵀAθ̂
-        v1 = vec[:, 2]
-        y = np.dot(vec[:, :2], [cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)])
-        yv = np.outer(y, v1)
-        S = self._S  # rows [S_axis; S_ρ] (6, 3)
-        np.multiply(yv + yv.T, -2.0 * cos1, out=S[:3])
-        np.subtract(self._theta_outer * (2.0 / trace), (2.0 * num / trace**2) * _EYE3, out=S[3:])
-        # M and its rows cyclically shifted by one and two, so the cross products are elementwise products
-        M = np.dot(S[_SHIFTED], J_v).reshape(2, 2, 3, -1)
-        shifted = J_chain[_SHIFTED_AW].reshape(2, 2, 1, 3, -1)  # [ã; ω̃] shifted by one, by two
-        # Z[t, n] = x_t × M_n for x_0 = ã, x_1 = ω̃ (m columns); c[r] = x[r+1] m[r+2] − x[r+2] m[r+1]
-        Z = shifted[0] * M[1] - shifted[1] * M[0]
-        C = self._prefix
-        np.cumsum(Z, axis=-1, out=C[..., 1:])  # C[..., j] = Σ over the first j chain joints
-        below = C[..., self._split]  # (2, 2, 3, nv): Σ_{i ≺ k}
-        # ω_k·(Σ_all − Σ_{i≺k})(ã × M) − a_k·Σ_{i≺k}(ω̃ × M), since M_i × ω̃_i = −ω̃_i × M_i
-        rows = np.dot(C[0, :, :, -1], J[3:]) - np.einsum("trk,tnrk->nk", J[_OMEGA_FIRST].reshape(2, 3, -1), below)
+        k3, k2 = cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)
+        (v3x, v2x, v1x), (v3y, v2y, v1y), (v3z, v2z, v1z) = vec.tolist()
+        yx, yy, yz = k3 * v3x + k2 * v2x, k3 * v3y + k2 * v2y, k3 * v3z + k2 * v2z
+        sa, st, se = -2.0 * cos1, 2.0 / trace, 2.0 * num / trace**2
+        (txx, txy, txz), (_, tyy, tyz), (_, _, tzz) = self._theta_outer
+        # S_axis = sa·(y v₁ᵀ + v₁ yᵀ), S_ρ = st·θ̂θ̂ᵀ − se·I, unrolled on floats (cheaper than NumPy at 3×3)
+        axy, axz, ayz = sa * (yx * v1y + v1x * yy), sa * (yx * v1z + v1x * yz), sa * (yy * v1z + v1y * yz)
+        rxy, rxz, ryz = st * txy, st * txz, st * tyz
+        S = [[2.0 * sa * yx * v1x, axy, axz], [axy, 2.0 * sa * yy * v1y, ayz], [axz, ayz, 2.0 * sa * yz * v1z],
+             [st * txx - se, rxy, rxz], [rxy, st * tyy - se, ryz], [rxz, ryz, st * tzz - se]]
+        M = np.dot(S, J_v)  # rows [M_axis; M_ρ] (6, m)
+        # Z[n, x] = x × M_n for x ∈ {ã, ω̃}, columnwise: the products x_s M_u of every pair of components,
+        # contracted with the Levi-Civita symbol
+        products = J_chain.reshape(1, 2, 3, 1, -1) * M.reshape(2, 1, 1, 3, -1)
+        Z = np.matmul(_LEVI_CIVITA, products.reshape(4, 9, -1))  # (n, x) pairs, 3, m
+        # ⟨H̃_k, M_n⟩ = Σ over the chain of Z[n, ã]·(ω_k where i ≽ k) − Z[n, ω̃]·(a_k where i ≺ k)
+        weights = self._masks * J[_OMEGA_FIRST].reshape(2, 3, 1, -1)  # (x, 3, m, nv)
+        rows = np.dot(Z.reshape(2, -1), weights.reshape(-1, self.nv))
         return abs(cos1), num / trace, rows
 
     def _rows(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, bool]:

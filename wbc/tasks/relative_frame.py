@@ -23,8 +23,8 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Task
-from wbc.tasks.frame import POSE_ROWS, check_target, pose_error_and_jacobian, row_weights
+from wbc.tasks.base import Objective, Task
+from wbc.tasks.frame import POSE_ROWS, PoseObjective, check_target, pose_error_and_jacobian, row_weights
 
 
 class RelativeFrameTask(Task):
@@ -57,6 +57,7 @@ class RelativeFrameTask(Task):
                          name)
         self.p_left_target: np.ndarray | None = None
         self.R_left_target: np.ndarray | None = None
+        self._objective = PoseObjective(self._rows)
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes."""
@@ -68,6 +69,14 @@ class RelativeFrameTask(Task):
     def set_target_from_configuration(self, robot: RobotModel) -> None:
         """Target = the current relative pose (hold what the hands grasp)."""
         self.set_target(robot.placement(self.root).actInv(robot.placement(self.frame)))
+
+    def _check_target(self) -> np.ndarray:
+        """R_left_target (identity in 'position' mode), or an ``InputError`` when the target is not set."""
+        if self.p_left_target is None:
+            raise InputError(f"{self.name}.target: not set (call set_target)")
+        if self.R_left_target is None and self.mode != "position":
+            raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
+        return self.R_left_target if self.R_left_target is not None else np.eye(3)
 
     def relative_jacobian(self, robot: RobotModel) -> np.ndarray:
         """J_rel (6, nv) in root axes (method.md 1)."""
@@ -83,15 +92,24 @@ class RelativeFrameTask(Task):
         return J_rel
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-        if self.p_left_target is None:
-            raise InputError(f"{self.name}.target: not set (call set_target)")
-        if self.R_left_target is None and self.mode != "position":
-            raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
+        R_left_target = self._check_target()
         T_left_right = robot.placement(self.root).actInv(robot.placement(self.frame))
-        R_left_target = self.R_left_target if self.R_left_target is not None else np.eye(3)
         return pose_error_and_jacobian(T_left_right.rotation, T_left_right.translation,
                                        self.relative_jacobian(robot), R_left_target, self.p_left_target,
                                        self._rows)
+
+    def compute_qp_objective(self, robot: RobotModel) -> Objective:
+        R_left_target = self._check_target()
+        T_world_left, T_world_right = robot.placement(self.root), robot.placement(self.frame)
+        R_left_world = T_world_left.rotation.T
+        R_left_right = np.dot(R_left_world, T_world_right.rotation)
+        r_world = T_world_right.translation - T_world_left.translation
+        J_left = robot.jacobian(self.root)
+        # J_rel = Ω(J_R − Ψ(r)J_L): the difference in world axes here, Ω = blkdiag(Rᵀ, Rᵀ) inside the row transform
+        D = robot.jacobian(self.frame) - J_left
+        D[:3] += np.dot(pin.skew(r_world), J_left[3:])
+        return self._objective(self, R_left_right, np.dot(R_left_world, r_world), D, R_left_target,
+                               self.p_left_target, rotation=R_left_world)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
