@@ -135,8 +135,8 @@ class EllipsoidAlignmentTask(Task):
             ρ:      S = 2(θ̂θ̂ᵀ tr A − θ̂ᵀAθ̂ I)/(tr A)²
         With M = S J̃_v (3, m) and the cross-product Hessian of method.md 8 this is, for every joint k,
             ⟨H̃_k, M⟩ = ω_k · Σ_{i ≽ k} (ã_i × M_i) + a_k · Σ_{i ≺ k} (M_i × ω̃_i)
-        (ã_i, ω̃_i the chain's scaled columns; ω_k, a_k the hand Jacobian's, zero off the path): prefix sums
-        over the chain, so the (p, 3, m) Hessian is never formed.
+        (ã_i, ω̃_i the chain's scaled columns; ω_k, a_k the hand Jacobian's, zero off the path): one product
+        of the cross products with the masked [ω; a] rows, so the (p, 3, m) Hessian is never formed.
         """
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
