@@ -1,6 +1,6 @@
 """Benchmark of the full control tick, against mink's ``solve_ik`` on the closest equivalent problem.
 
-Usage: python tools/bench_tick.py [--ticks N] [--solvers daqp,osqp,proxqp] [--dt 0.01]
+Usage: python tools/bench_tick.py [--ticks N] [--solvers daqp,osqp,proxqp] [--dt 0.01] [--relative] [--breakdown]
 
 Problems (same MJCF, same table, the hands' targets moving every tick, a perfect plant q_next = command.q):
 - ``cup-pick``: our full tick (kinematics, tasks, QP, Ruckig) with two FrameTasks (or ``--relative``: the left
@@ -14,6 +14,11 @@ Problems (same MJCF, same table, the hands' targets moving every tick, a perfect
   libraries; prints the smallest hand-table distance each one reaches.
 
 Prints median, p95 and p99 of the tick in microseconds, and our/mink ratios. Timing only: no assertions.
+``--breakdown``: instead, the median wall-clock time of each stage of the cup-pick tick per solver (kinematics
+update, each task's objective, each constraint hook, the rest of the QP assembly, the backend solve, the
+violation check, Ruckig, the rest of the command, the rest of the tick), timed with ``perf_counter`` wrappers
+around the stages' methods; the wrappers add ~0.2 us per timed call, so the stages sum to a bit more than the
+unwrapped tick.
 """
 
 from __future__ import annotations
@@ -51,9 +56,67 @@ def targets(start_l: np.ndarray, start_r: np.ndarray, k: int, dt: float) -> tupl
     return start_l + offset, start_r + offset * np.array([1.0, -1.0, 1.0])
 
 
+class Stages:
+    """Per-tick wall-clock sums of timed methods, by label (``--breakdown``)."""
+
+    def __init__(self) -> None:
+        self.tick: dict[str, float] = {}
+        self.ticks: list[dict[str, float]] = []
+
+    def wrap(self, obj: object, method: str, label: str) -> None:
+        """Time ``obj.method`` under ``label`` (an instance attribute shadowing the bound method)."""
+        inner = getattr(obj, method)
+        tick, clock = self.tick, time.perf_counter
+
+        def timed(*args, **kwargs):
+            begin = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                tick[label] = tick.get(label, 0.0) + clock() - begin
+
+        setattr(obj, method, timed)
+
+    def instrument(self, ctl: Controller) -> None:
+        for task in ctl.tasks:
+            self.wrap(task, "compute_qp_objective", f"task {task.name}")
+        for con in ctl.constraints:
+            name = type(con).__name__
+            for hook in ("compute_metric", "compute_bounds", "compute_qp_inequalities", "compute_qp_equalities",
+                         "observe"):
+                self.wrap(con, hook, f"{name}.{hook.removeprefix('compute_')}")
+        self.wrap(ctl.robot, "update_checked", "update")
+        self.wrap(ctl.qp, "build", "QP build")
+        self.wrap(ctl.qp, "solve", "QP solve")
+        self.wrap(ctl.qp._backend, "solve", "backend solve")
+        self.wrap(ctl.qp, "violation", "violation check")
+        self.wrap(ctl.smoother, "follow", "Ruckig")
+        self.wrap(ctl, "_command", "command")
+
+    def end_tick(self, total: float) -> None:
+        t = dict(self.tick)
+        self.tick.clear()
+        hooks = sum(v for k, v in t.items() if k.startswith("task ") or k.split(".")[-1] in
+                    ("metric", "bounds", "qp_inequalities", "qp_equalities"))
+        observe = sum(v for k, v in t.items() if k.endswith(".observe"))
+        t["QP assembly (rest)"] = t.pop("QP build") - hooks
+        t["QP solve (rest)"] = t.pop("QP solve") - t["backend solve"] - t["violation check"]
+        t["command (rest)"] = t["command"] - t["Ruckig"] - observe
+        t["tick (rest)"] = total - t["update"] - t["command"] - hooks - t["QP assembly (rest)"] - t[
+            "backend solve"] - t["violation check"] - t["QP solve (rest)"]
+        del t["command"]
+        t["tick"] = total
+        self.ticks.append(t)
+
+    def medians(self, warm: int) -> dict[str, float]:
+        ticks = self.ticks[warm:]
+        return {k: float(np.median([1e6 * t.get(k, 0.0) for t in ticks])) for k in ticks[0]}
+
+
 def ours(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, problem: str,
-         relative: bool = False, push: float = 0.0) -> tuple[list[float], float]:
-    """Run our controller; returns the tick times (s) and the smallest hand-table distance (m)."""
+         relative: bool = False, push: float = 0.0, stages: Stages | None = None) -> tuple[list[float], float]:
+    """Run our controller; returns the tick times (s) and the smallest hand-table distance (m); ``stages``
+    times every stage of each tick."""
     q = robot.q_home.copy()
     robot.update(q)
     left = FrameTask(robot, "left", position_weight=100.0, orientation_weight=1.0, gain=0.05)
@@ -82,6 +145,8 @@ def ours(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, pr
                                           self_collision=False, weighting=False, lag_margin=ob.lag_margin,
                                           deceleration=ob.deceleration, jerk=ob.jerk)]
     ctl = Controller(robot, tasks, constraints, config=config)
+    if stages is not None:
+        stages.instrument(ctl)
     hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
     dq, times, closest = np.zeros_like(q), [], np.inf
     for k in range(ticks):
@@ -93,6 +158,8 @@ def ours(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, pr
         begin = time.perf_counter()
         cmd = ctl.tick(RobotState(t=k * dt, q=q, dq=dq))
         times.append(time.perf_counter() - begin)
+        if stages is not None:
+            stages.end_tick(times[-1])
         q, dq = cmd.q, cmd.dq
         if push:
             query = scene.query(q)
@@ -145,12 +212,27 @@ def theirs(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, 
     return times, closest
 
 
+def breakdown(robot: RobotModel, scene: Scene, args: argparse.Namespace, warm: int) -> None:
+    """Print the median time (us) of each stage of the cup-pick tick, one column per solver."""
+    solvers = args.solvers.split(",")
+    columns = []
+    for solver in solvers:
+        stages = Stages()
+        ours(robot, scene, solver, args.ticks, args.dt, "cup-pick", args.relative, stages=stages)
+        columns.append(stages.medians(warm))
+    labels = [k for k in columns[0] if k != "tick"] + ["tick"]
+    print(f"{'stage (median us)':<52}" + "".join(f"{s:>10}" for s in solvers))
+    for label in labels:
+        print(f"{label:<52}" + "".join(f"{c.get(label, 0.0):>10.1f}" for c in columns))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--solvers", default="daqp,osqp,proxqp")
     parser.add_argument("--dt", type=float, default=0.01)
     parser.add_argument("--relative", action="store_true", help="cup-pick with a RelativeFrameTask")
+    parser.add_argument("--breakdown", action="store_true", help="median time of each stage of the cup-pick tick")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", module="qpsolvers")  # mink's OSQP path converts dense matrices each call
     robot = RobotModel()
@@ -158,6 +240,9 @@ def main() -> None:
     # mink's limit checks only the listed pairs: give ours the robot-table pairs only, no self-collision.
     table_only = Scene(robot, load_obstacles(TABLE), self_collision=False)
     warm = 100
+    if args.breakdown:
+        breakdown(robot, scene, args, warm)
+        return
     print(f"{'problem':<28}{'solver':<8}{'median us':>11}{'p95 us':>10}{'p99 us':>10}{'ours/mink':>11}")
     for solver in args.solvers.split(","):
         t, _ = ours(robot, scene, solver, args.ticks, args.dt, "cup-pick", args.relative)
