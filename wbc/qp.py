@@ -21,6 +21,7 @@ Every solution is checked: the box is enforced exactly by clipping and any row v
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ INF = 1e20  # what the solvers read as "unbounded"
 # the boxes leave no choice; the small quadratic keeps H positive definite and the ADMM solver well conditioned.
 SLACK_LINEAR = 1e2
 SLACK_QUADRATIC = 1.0
+_NO_SLACK = np.zeros(0)  # ``QP.slack`` of a solve without soft rows; shared, as it has no entries to write
 
 
 @dataclass
@@ -349,7 +351,7 @@ class QP:
         start = time.perf_counter()
         m = self.m_in + self.m_eq
         slack = None
-        self.slack = np.zeros(0)
+        self.slack = _NO_SLACK
         try:
             if self._relax == "rows" and self.m_in:
                 x, slack, status = self._solve_soft()
@@ -359,11 +361,12 @@ class QP:
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
-        if x is None or x.shape != (self.nv,) or not np.all(np.isfinite(x)):
+        # a sum is finite iff every entry is (x is a step, far from overflowing): one reduction, no mask
+        if x is None or x.shape != (self.nv,) or not math.isfinite(float(x.sum())):
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
-        # exact on the box; iterative solvers may sit 1e-9 outside
+        # exact on the box (merge_bounds never leaves lb > ub); iterative solvers may sit 1e-9 outside
         np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
-        violation = self.violation(x, slack)
+        violation = self._row_violation(x, slack)  # the box holds exactly now: only the rows can be violated
         if violation > self.tolerance:
             return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)
         return QPResult(x, True, status, violation, elapsed)
@@ -394,16 +397,21 @@ class QP:
     def violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
         """Largest violation of the bounds and rows by x (nv,), in units of Δq; the inequality rows are
         measured against h + ``slack`` (m_in,) when given (the soft-rows fallback)."""
-        v = max(0.0, (self.lb - x).max(), (x - self.ub).max())
+        return max(float((self.lb - x).max()), float((x - self.ub).max()), self._row_violation(x, slack))
+
+    def _row_violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
+        """Largest violation (≥ 0) of the rows alone by x (nv,); ``slack`` as in ``violation``."""
         m = self.m_in + self.m_eq
-        if m:
-            excess = self._C[:m] @ x - self._up[:m]  # r − h; r − b for the equalities
-            if slack is not None:
-                excess[: self.m_in] -= slack
-            v = max(v, excess.max())
-            if self.m_eq:
-                v = max(v, -excess[self.m_in:].min())  # b − r
-        return float(v)
+        if not m:
+            return 0.0
+        excess = np.dot(self._C[:m], x)
+        excess -= self._up[:m]  # r − h; r − b for the equalities
+        if slack is not None:
+            excess[: self.m_in] -= slack
+        v = max(0.0, float(excess.max()))
+        if self.m_eq:
+            v = max(v, -float(excess[self.m_in:].min()))  # b − r
+        return v
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
         """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""

@@ -31,6 +31,7 @@ its ellipsoid before a corner (method.md 13, sharp turns).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -46,6 +47,49 @@ for _r, _s, _u in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _LEVI_CIVITA[_r, 3 * _s + _u], _LEVI_CIVITA[_r, 3 * _u + _s] = 1.0, -1.0
 # [ω; a] rows of a Jacobian, for the two sums of ``_evaluate``
 _OMEGA_FIRST = np.array([3, 4, 5, 0, 1, 2])
+
+
+# Relative eigen-gap below which ``_eigh3`` defers to LAPACK: its cross-product eigenvectors lose
+# ~eps·λ₁/gap of accuracy, 1e-13 at this gap, and LAPACK's are accurate at any gap.
+_TIE = 1e-3
+
+
+def _eigh3(A: list[list[float]]) -> tuple[tuple[float, float, float], list[tuple[float, float, float]]] | None:
+    """Eigenpairs of a symmetric PSD 3×3 ``A`` on Python floats, ((λ₁ ≥ λ₂ ≥ λ₃), [v₁, v₂, v₃] unit), or None
+    near a tie (relative gap < ``_TIE``), where the caller uses ``np.linalg.eigh``: the trigonometric closed
+    form for the eigenvalues, cross products of rows of A − λI for v₁ and v₃, v₂ = v₃ × v₁. A 3×3 LAPACK
+    call costs ~10 us of NumPy overhead; this costs ~3 us."""
+    (a, b, c), (_, d, e), (_, _, f) = A
+    q = (a + d + f) / 3.0
+    off = b * b + c * c + e * e
+    p2 = ((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off) / 6.0
+    if p2 <= 0.0:
+        return None
+    p = math.sqrt(p2)
+    a0, d0, f0 = (a - q) / p, (d - q) / p, (f - q) / p
+    r = 0.5 * (a0 * (d0 * f0 - e * e / p2) - b / p * (b / p * f0 - e * c / p2) + c / p * (b * e / p2 - d0 * c / p))
+    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
+    lam1 = q + 2.0 * p * math.cos(phi)
+    lam3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    lam2 = 3.0 * q - lam1 - lam3
+    if min(lam1 - lam2, lam2 - lam3) < _TIE * lam1:
+        return None
+    vectors = []
+    for lam in (lam1, lam3):
+        r0, r1, r2 = (a - lam, b, c), (b, d - lam, e), (c, e, f - lam)
+        best, best_norm = None, 0.0
+        for x, y in ((r0, r1), (r0, r2), (r1, r2)):
+            v = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
+            n = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+            if n > best_norm:
+                best, best_norm = v, n
+        if best is None:
+            return None
+        s = 1.0 / math.sqrt(best_norm)
+        vectors.append((best[0] * s, best[1] * s, best[2] * s))
+    (x1, y1, z1), (x3, y3, z3) = vectors
+    v2 = (y3 * z1 - z3 * y1, z3 * x1 - x3 * z1, x3 * y1 - y3 * x1)
+    return (lam1, lam2, lam3), [vectors[0], v2, vectors[1]]
 
 
 def _unit(value: object, field: str) -> np.ndarray:
@@ -115,6 +159,7 @@ class EllipsoidAlignmentTask(Task):
                 previous = u
             theta = _unit(blend, f"{self.name}.direction (blended with the preview)")
         self.direction = theta
+        self._theta = theta.tolist()
         self._theta_outer = np.outer(theta, theta).tolist()
 
     def set_joint_weights(self, weights: np.ndarray | None) -> None:
@@ -140,23 +185,29 @@ class EllipsoidAlignmentTask(Task):
         """
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
-        theta = self.direction
         J = robot.jacobian(self.frame)
         J_chain = J[:, self.chain_indices]  # [ã; ω̃] (6, m), a copy
         if self._scale is not None:
             J_chain *= self._scale
         J_v = J_chain[:3]
-        lam, vec = np.linalg.eigh(np.dot(J_v, J_v.T))  # ascending: λ₃, λ₂, λ₁
-        lam3, lam2, lam1 = lam.tolist()
+        A = np.dot(J_v, J_v.T)
+        pairs = _eigh3(A.tolist())
+        if pairs is None:
+            lam, vec = np.linalg.eigh(A)  # ascending: λ₃, λ₂, λ₁
+            lam3, lam2, lam1 = lam.tolist()
+            (v3x, v2x, v1x), (v3y, v2y, v1y), (v3z, v2z, v1z) = vec.tolist()
+        else:
+            (lam1, lam2, lam3), ((v1x, v1y, v1z), (v2x, v2y, v2z), (v3x, v3y, v3z)) = pairs
         trace = lam1 + lam2 + lam3
         if trace <= 0.0:  # J_v = 0: no ellipsoid, nothing to differentiate
             return 0.0, 0.0, np.zeros((2, self.nv))
         # every term below is even in each v_i, so no sign fixing is needed until c is returned
-        cos3, cos2, cos1 = np.dot(theta, vec).tolist()
+        tx, ty, tz = self._theta
+        cos1, cos2, cos3 = (tx * v1x + ty * v1y + tz * v1z, tx * v2x + ty * v2y + tz * v2z,
+                            tx * v3x + ty * v3y + tz * v3z)
         floor = self.gap_floor * lam1
         num = cos1 * cos1 * lam1 + cos2 * cos2 * lam2 + cos3 * cos3 * lam3  # θ̂ᵀAθ̂
         k3, k2 = cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)
-        (v3x, v2x, v1x), (v3y, v2y, v1y), (v3z, v2z, v1z) = vec.tolist()
         yx, yy, yz = k3 * v3x + k2 * v2x, k3 * v3y + k2 * v2y, k3 * v3z + k2 * v2z
         sa, st, se = -2.0 * cos1, 2.0 / trace, 2.0 * num / trace**2
         (txx, txy, txz), (_, tyy, tyz), (_, _, tzz) = self._theta_outer
