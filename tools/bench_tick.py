@@ -89,7 +89,7 @@ class Stages:
         self.wrap(ctl.qp, "build", "QP build")
         self.wrap(ctl.qp, "solve", "QP solve")
         self.wrap(ctl.qp._backend, "solve", "backend solve")
-        self.wrap(ctl.qp, "violation", "violation check")
+        self.wrap(ctl.qp, "_row_violation", "violation check")
         self.wrap(ctl.smoother, "follow", "Ruckig")
         self.wrap(ctl, "_command", "command")
 
