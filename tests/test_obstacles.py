@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -215,3 +216,37 @@ def test_malformed_obstacle_files(tmp_path):
     toml.write_text('[[obstacles]]\nname = "ball"\nshape = "sphere"\npos = [1, 0, 1]\nsize = [0.1]\n')
     (ball,) = load_obstacles(toml)
     np.testing.assert_allclose(ball.quat, [1, 0, 0, 0])
+
+
+def test_skipped_pairs_are_truly_outside_the_cutoff(robot):
+    """Temporal coherence is sound: along random walks (small steps and jumps), every pair the scene did not
+    look at is ≥ the cutoff by a fresh exact query, and the active set and distances are the exact ones."""
+    scene = Scene(robot, load_obstacles(TABLE))
+    m, d, fromto = scene.model, scene.data, np.zeros(6)
+    rng = np.random.default_rng(11)
+    q = robot.q_home.copy()
+    skipped, original, looked_at = 0, mujoco.mj_geomDistance, []
+
+    def spy(*args):
+        looked_at.append((args[2], args[3]))
+        return original(*args)
+
+    for step in range(600):
+        scale = 0.3 if step % 50 == 0 else rng.choice([1e-3, 1e-2, 5e-2])
+        q = np.clip(q + scale * rng.standard_normal(q.size), robot.limits.q_min, robot.limits.q_max)
+        q[:3] = np.clip(q[:3], -0.3, 0.3)
+        looked_at.clear()
+        mujoco.mj_geomDistance = spy
+        try:
+            query = scene.query(q)
+        finally:
+            mujoco.mj_geomDistance = original
+        exact = np.array([original(m, d, int(a), int(b), 10.0, fromto)
+                          for a, b in zip(scene._geom_a, scene._geom_b, strict=True)])
+        looked = {k for k, (a, b) in enumerate(zip(scene._geom_a, scene._geom_b, strict=True)) if (a, b) in looked_at}
+        for k in set(range(len(scene.pairs))) - looked:
+            skipped += 1
+            assert exact[k] >= scene.cutoff, (step, scene.pairs[k], exact[k])
+        np.testing.assert_array_equal(query.active, np.flatnonzero(exact < scene.cutoff))
+        np.testing.assert_allclose(query.active_distance, exact[query.active], atol=1e-9)
+    assert skipped > 0  # the test exercised the skip

@@ -13,9 +13,11 @@ Obstacle file (JSON or TOML, chosen by the suffix ``.json`` / ``.toml``): a list
 (JSON: ``{"obstacles": [{"name": ..., ...}]}``.) Obstacles are static world geoms added with ``mujoco.MjSpec``
 after the robot, so the robot stays the first body and qpos keeps the Pinocchio order.
 
-``Scene.query(q)`` runs one ``mj_kinematics`` and one ``mj_geomDistance`` per pair that a bounding-sphere
-test cannot rule out within ``cutoff``; for each pair it returns the signed distance (negative when
-penetrating), the world witness points, the unit normal and the distance Jacobian ∂d/∂q (1×nv)
+``Scene.query(q)`` runs one ``mj_kinematics`` and one ``mj_geomDistance`` per pair that temporal coherence
+cannot rule out within ``cutoff`` (a sound lower bound: the pair's exact distance at its last look minus
+how far any point of its geoms can have moved since, Σ_j |Δq_j|·L_j; see ``Scene.query_current``); for
+each pair it returns the signed distance (negative when penetrating), the world witness points, the unit
+normal and the distance Jacobian ∂d/∂q (1×nv)
 = ((p_a − p_b)/d)ᵀ (J_a − J_b), J_a, J_b the 3×nv point Jacobians of the witness points on their bodies
 (J_b = 0 for an obstacle), from the robot model's WORLD joint Jacobians; the result keeps compact rows for
 the pairs within the cutoff (``DistanceQuery``).
@@ -261,25 +263,25 @@ class Scene:
         # Both witness points lie on one line along the normal, so both carry the same 6-vector row
         # [u, −(u × p)] and the pair's Jacobian is that row times J masked by support_a − support_b.
         self._support_diff = self._support[slot_a] - self._support[slot_b]
-        # Broad phase: a lower bound on each pair's distance from the robot geom's bounding sphere and, for a
-        # static obstacle, its world-axes bounding box (the loose bounding sphere of a flat table would
-        # keep every robot geom a candidate). The pair is a candidate if ‖max(|c_a − c_b| − half_b, 0)‖²
-        # < (cutoff + radius)².
-        self.data.qpos[:] = robot.q_home
-        mujoco.mj_kinematics(m, self.data)
-        static = m.geom_bodyid[self._geom_b] == 0
-        R_b = self.data.geom_xmat[self._geom_b].reshape(-1, 3, 3)
-        self._half_b = np.where(static[:, None], np.einsum("kij,kj->ki", np.abs(R_b), m.geom_aabb[self._geom_b, 3:]),
-                                0.0)
-        radius = m.geom_rbound[self._geom_a] + np.where(static, 0.0, m.geom_rbound[self._geom_b])
-        self._reach2 = (self.cutoff + radius) ** 2
         P = len(self.pairs)
-        # c_a − c_b for every pair as one matmul on the geom centres.
-        self._centre_diff = np.zeros((P, m.ngeom))
-        self._centre_diff[np.arange(P), self._geom_a] += 1.0
-        self._centre_diff[np.arange(P), self._geom_b] -= 1.0
-        self._gap = np.zeros((P, 3))
         self._fromto = np.zeros((P, 6))
+        # Temporal coherence (skipping far pairs without a call): a point of geom g moves by at most
+        # Σ_j |Δq_j|·L_gj when q changes by Δq, with L_gj = 1 for a slide joint and, for a hinge, a
+        # configuration-independent bound of the distance from the joint's anchor to any point of g (the chain
+        # of rigid offsets down to the geom plus its bounding radius). A joint supporting both geoms of a pair
+        # moves them rigidly together and leaves their distance unchanged, so it is left out of the pair's
+        # bound: d(q) ≥ d_ref − Σ_j |q_j − q_ref,j|·(L_aj + L_bj) over the joints supporting one geom only.
+        reach = np.array([_motion_bound(m, g) for g in range(m.ngeom)])
+        moves = reach > 0.0
+        only_one = moves[self._geom_a] != moves[self._geom_b]
+        self._lipschitz = np.where(only_one, reach[self._geom_a] + reach[self._geom_b], 0.0)
+        # |q − q_ref| ≤ the path length S (nq,) travelled since q_ref over the queried configurations, so with
+        # S accumulated over every query, d(q) ≥ d_ref − L_k·(S − S_ref) = _level[k] − L_k·S: one matvec per
+        # query. _level[k] = d_ref + L_k·S_ref is set at each exact look; −inf forces a look at the first query.
+        self._level = np.full(P, -np.inf)
+        self._path = np.zeros(m.nq)
+        self._q_last = np.zeros(m.nq)
+        self._step = np.zeros(m.nq)
         self._calls = [(k, int(a), int(b), self._fromto[k]) for k, (a, b) in enumerate(zip(self._geom_a, self._geom_b,
                                                                                           strict=True))]
 
@@ -292,19 +294,32 @@ class Scene:
         return self.query_current()
 
     def query_current(self) -> DistanceQuery:
-        """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller."""
+        """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller.
+
+        Every reported distance is an exact ``mj_geomDistance`` at this q; only the decision to skip a pair
+        (report it outside the cutoff without a call) uses the coherence bound, which is sound for any
+        sequence of queried configurations.
+        """
         m, d, cutoff, distance = self.model, self.data, self.cutoff, mujoco.mj_geomDistance
+        horizon = cutoff + _HORIZON
         d.qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
-        gap = np.matmul(self._centre_diff, d.geom_xpos, out=self._gap)
-        np.abs(gap, out=gap)
-        gap -= self._half_b
-        np.maximum(gap, 0.0, out=gap)
-        gap *= gap
-        candidates = compress(self._calls, (gap.sum(axis=1) < self._reach2).tolist())
+        q = self.robot.q
+        np.subtract(q, self._q_last, out=self._step)
+        np.abs(self._step, out=self._step)
+        self._path += self._step
+        self._q_last[:] = q
+        moved = self._lipschitz @ self._path
+        # Only pairs whose lower bound from their last exact look has fallen below the cutoff are looked at
+        # again; written as "not ≥" so that an unbounded joint (inf · 0 = nan) always forces a look.
+        look = ~(self._level - moved >= cutoff + _SLACK)
+        level = self._level
         active, dist = [], []
-        for k, ga, gb, row in candidates:
-            r = distance(m, d, ga, gb, cutoff, row)
+        # The distance is asked up to cutoff + _HORIZON so that a pair outside the cutoff keeps a bound that
+        # lets it be skipped for the next ticks (distmax does not change the work of a call).
+        for k, ga, gb, row in compress(self._calls, look.tolist()):
+            r = distance(m, d, ga, gb, horizon, row)
+            level[k] = r + moved[k]  # r exact below the horizon; r = horizon means d ≥ horizon
             if r < cutoff:
                 active.append(k)
                 dist.append(r)
@@ -335,6 +350,32 @@ class Scene:
         jacobian = w @ self.robot.data.J
         jacobian *= self._support_diff[idx]
         return DistanceQuery(idx, dist, ft, -w[:, :3], jacobian, len(self.pairs))
+
+
+# Tolerance of the skip test, m: well above mj_geomDistance's round-off, far below any margin.
+_SLACK = 1e-6
+# How far beyond the cutoff an exact query measures, m (see Scene.query_current).
+_HORIZON = 0.2
+
+
+def _motion_bound(m: mujoco.MjModel, geom: int) -> np.ndarray:
+    """L (nq,): how far any point of ``geom`` can move per unit change of each qpos coordinate (m per rad
+    for a hinge, 1 for a slide; 0 for the joints not supporting it). Inf for joint types without a bound."""
+    out = np.zeros(m.nq)
+    body = int(m.geom_bodyid[geom])
+    reach = float(np.linalg.norm(m.geom_pos[geom]) + m.geom_rbound[geom])  # from the body origin
+    while body > 0:
+        for j in range(m.body_jntadr[body], m.body_jntadr[body] + m.body_jntnum[body]):
+            kind, adr = m.jnt_type[j], m.jnt_qposadr[j]
+            if kind == mujoco.mjtJoint.mjJNT_HINGE:
+                out[adr] = reach + float(np.linalg.norm(m.jnt_pos[j]))
+            elif kind == mujoco.mjtJoint.mjJNT_SLIDE:
+                out[adr] = 1.0
+            else:  # free or ball joint: quaternion coordinates, no per-coordinate bound here
+                out[adr:adr + (7 if kind == mujoco.mjtJoint.mjJNT_FREE else 4)] = np.inf
+        reach += float(np.linalg.norm(m.body_pos[body]))
+        body = int(m.body_parentid[body])
+    return out
 
 
 # Columns of a fromto row (p_a, p_b) for (p_b × p_a)_i = pb_{i+1} pa_{i+2} − pb_{i+2} pa_{i+1}.
