@@ -73,3 +73,12 @@ def test_readable_table_and_console_script():
     bad = subprocess.run([sys.executable, "-m", "wbc.cli", "analyze", "--chain", "nose"], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+def test_readable_table_with_obstacles(capsys, robot):
+    table = robot.description.directory.parents[1] / "scenarios" / "obstacles" / "table.toml"
+    assert main(["analyze", "--obstacles", str(table)]) == 0
+    out = capsys.readouterr().out
+    assert "nearest obstacle           0.1723 m (right_hand / table)" in out
+    row = next(line.split() for line in out.splitlines() if line.strip().startswith("left_shoulder_roll"))
+    assert float(row[1]) > 1.0 and float(row[2]) == 1.0  # home is in the lower half of shoulder roll: w⁻ > 1

@@ -47,9 +47,22 @@ def _table(report: dict[str, Any]) -> str:
         "  ellipsoid directions (columns)",
     ]
     lines += ["    " + vec(row) for row in report["ellipsoid_directions"]]
-    for key, value in report.items():
-        if key.startswith(("extended", "joint_limit", "obstacle", "min_obstacle")):
-            lines.append(f"  {key:<26} {value}")
+    if "extended_manipulability" in report:
+        lines += [
+            f"  extended manipulability    {report['extended_manipulability']:.6g} (6-D), "
+            f"{report['extended_manipulability_translational']:.6g} (transl.)",
+            f"  extended inverse cond.     {report['extended_inverse_condition_number']:.4f} (6-D), "
+            f"{report['extended_inverse_condition_number_translational']:.4f} (transl.)",
+            f"  joint-limit factor P_JL    {report['joint_limit_penalty']['global']:.6g}",
+        ]
+        nearest = report.get("min_obstacle_distance")
+        if nearest:
+            lines.append(f"  nearest obstacle           {nearest['distance']:.4f} m ({' / '.join(nearest['geoms'])})")
+        obstacle = report.get("obstacle_penalty", {}).get("per_joint", {})
+        lines.append(f"  {'joint':<24}{'w-':>9}{'w+':>9}{'o-':>9}{'o+':>9}")
+        for joint, w in report["joint_limit_penalty"]["per_joint"].items():
+            o = obstacle.get(joint, {"o_minus": 1.0, "o_plus": 1.0})
+            lines.append(f"  {joint:<24}{w['w_minus']:>9.3f}{w['w_plus']:>9.3f}{o['o_minus']:>9.3f}{o['o_plus']:>9.3f}")
     if report["joints_outside_limits"]:
         lines.append(f"  WARNING: outside joint limits: {', '.join(report['joints_outside_limits'])}")
     return "\n".join(lines)
