@@ -117,6 +117,13 @@ class ControllerConfig:
     diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
     similarity index; ~1.2 ms on the benchmark machine) every N ticks, 0 = never.
     chain: the hand chain of the manipulability diagnostics (method.md 11.1).
+    max_task_rate: the fastest first-order rate (1/s) at which any task may be asked to close its error: each
+    task's effective gain is capped at max_task_rate·dt (tasks with ``rate_limited`` False are exempt; inf:
+    no cap). Differential IK is myopic: a gain g asks for an error decay at rate g/dt, and once the joints
+    saturate at their velocity limits an acceleration-limited robot can only follow a decay rate of about
+    a_max/v_max (4 s⁻¹ for humanoid15's arms) without overshoot. Measured on humanoid15 at 100 Hz (a 8 cm
+    reach, perfect plant): gains 0.05 and 0.1 converge, 0.2 rings for seconds, 0.5 and 1.0 (mink's
+    default) diverge into a limit cycle; hence the default 10 s⁻¹.
     """
 
     dt: float = 0.01
@@ -131,6 +138,7 @@ class ControllerConfig:
     relax_on_infeasible: bool = True
     diagnostics_every: int = 100
     chain: str = "hip_arm"
+    max_task_rate: float = 10.0
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
 
@@ -144,6 +152,7 @@ class ControllerConfig:
         for name in ("velocity_scale", "acceleration_scale"):
             value = getattr(self, name)
             _check(np.isfinite(value) and 0 < value <= 1, name, value, "a number in (0, 1]")
+        _check(self.max_task_rate > 0, "max_task_rate", self.max_task_rate, "a positive rate in 1/s (inf: no cap)")
         _check(self.diagnostics_every >= 0, "diagnostics_every", self.diagnostics_every, "an integer >= 0")
         _check(self.chain in {c.value for c in Chain}, "chain", self.chain, f"one of {[c.value for c in Chain]}")
 
@@ -260,10 +269,14 @@ class Controller:
         self._lower, self._upper = np.full(v.size, -np.inf), np.full(v.size, np.inf)
         self._target = np.empty(v.size)
         self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
-                     self.config.tolerance)
+                     self.config.tolerance, self._gain_cap())
         self.reset()
 
     # -- run control -------------------------------------------------------------------------------
+
+    def _gain_cap(self) -> float | None:
+        rate = self.config.max_task_rate
+        return None if math.isinf(rate) else rate * self.dt
 
     def reset(self) -> None:
         """Forget the run: smoother state, constraint histories, counters, solver workspace."""
@@ -271,7 +284,7 @@ class Controller:
         self._path = 0.0
         self.ticks = self.failures = self.relaxed = self.held = 0
         self.qp = QP(self.robot.nv, self.config.solver, self.config.regularization, self.config.metric_cap,
-                     self.config.tolerance)
+                     self.config.tolerance, self._gain_cap())
         for con in self.constraints:
             con.reset()
 

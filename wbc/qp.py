@@ -222,10 +222,13 @@ class QP:
         regularization: ε of ε‖Δq‖²_W (cost per rad² of step); keeps H positive definite.
         metric_cap: upper cap of each W entry, so a joint at its limit cannot make H ill-conditioned.
         tolerance: largest accepted violation of a row by the returned solution (units of Δq).
+        gain_cap: the largest effective task gain (fraction of a task's error closed per tick); a task with a
+            higher ``gain`` has its linear term scaled down to it, unless the task sets ``rate_limited`` False
+            (see ``ControllerConfig.max_task_rate``). None: no cap.
     """
 
     def __init__(self, nv: int, solver: str = "daqp", regularization: float = 1e-3, metric_cap: float = 1e4,
-                 tolerance: float = 1e-6) -> None:
+                 tolerance: float = 1e-6, gain_cap: float | None = None) -> None:
         if not (np.isfinite(regularization) and regularization > 0):
             raise ConfigError(f"regularization = {regularization!r}: expected a positive number")
         if not (np.isfinite(metric_cap) and metric_cap >= 1):
@@ -234,6 +237,9 @@ class QP:
         self.solver = solver
         self._backend = make_backend(solver, nv)
         self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
+        if gain_cap is not None and not (np.isfinite(gain_cap) and 0 < gain_cap):
+            raise ConfigError(f"gain_cap = {gain_cap!r}: expected a positive number or None")
+        self.gain_cap = gain_cap
         self.H = np.zeros((nv, nv))
         self.c = np.zeros(nv)
         self.metric = np.ones(nv)
@@ -287,10 +293,14 @@ class QP:
         H, c = self.H, self.c
         H.fill(0.0)
         c.fill(0.0)
+        cap = self.gain_cap
         for task in tasks:
             objective = task.compute_qp_objective(robot)
             np.add(H, objective.H, out=H)
-            np.add(c, objective.c, out=c)
+            if cap is not None and task.gain > cap and task.rate_limited:
+                c += (cap / task.gain) * objective.c  # c is linear in the gain: the term of gain = cap
+            else:
+                np.add(c, objective.c, out=c)
         metric = self.metric
         metric.fill(1.0)
         bounds: list[Bounds] = []

@@ -74,7 +74,13 @@ def add_to_diagonal(H: np.ndarray, value: float) -> None:
 
 
 class Task(ABC):
-    """Base class of every task. Subclasses implement ``compute_error`` and ``compute_jacobian``."""
+    """Base class of every task. Subclasses implement ``compute_error`` and ``compute_jacobian``.
+
+    ``rate_limited``: whether the controller may cap this task's effective gain (``ControllerConfig.
+    max_task_rate``); False for tasks whose error is a per-tick motion request rather than a distance to close.
+    """
+
+    rate_limited: bool = True
 
     def __init__(self, weight: float | np.ndarray = 1.0, gain: float = 1.0, lm_damping: float = 0.0,
                  name: str | None = None) -> None:

@@ -69,6 +69,11 @@ class BaseTask(Task):
         self.velocity_world = v
         self.mode = "velocity"
 
+    @property
+    def rate_limited(self) -> bool:
+        """A velocity request is a per-tick motion, not a distance to close: the gain cap does not apply."""
+        return self.mode != "velocity"
+
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         if self.mode is None:
             raise InputError(f"{self.name}.target: not set (call set_target or set_velocity)")
