@@ -21,6 +21,7 @@ Every solution is checked: the box is enforced exactly by clipping and any row v
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -197,6 +198,19 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.nd
         ub.fill(np.inf)
         return lb, ub
     ordered = sorted(bounds, key=_priority) if len(bounds) > 1 else bounds
+    lb[:], ub[:] = ordered[0].lower, ordered[0].upper
+    # Intersected in place; a disjoint box (rare: a start outside the limits) needs the intersection before
+    # it, so it restarts the merge on the general path.
+    for b in ordered[1:]:
+        np.maximum(lb, b.lower, out=lb)
+        np.minimum(ub, b.upper, out=ub)
+        if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
+            return _merge_disjoint(ordered, lb, ub)
+    return lb, ub
+
+
+def _merge_disjoint(ordered: Sequence[Bounds], lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``merge_bounds`` of boxes sorted by priority, any of them disjoint, into (lb, ub)."""
     lo, hi = ordered[0].lower, ordered[0].upper
     for b in ordered[1:]:
         new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
@@ -212,6 +226,19 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.nd
 
 def _priority(b: Bounds) -> int:
     return b.priority
+
+
+def _diagonal_view(H: np.ndarray) -> np.ndarray:
+    """A writable view of the diagonal of the C-contiguous square H (``np.diagonal`` is read-only)."""
+    return H.reshape(-1)[:: H.shape[0] + 1]
+
+
+@functools.cache
+def _hooks(cls: type) -> tuple[bool, bool, bool, bool]:
+    """Which of compute_metric, compute_bounds, compute_qp_inequalities, compute_qp_equalities the
+    constraint class overrides: the base class's return None, so the others are never called."""
+    return tuple(getattr(cls, name) is not getattr(Constraint, name) for name in
+                 ("compute_metric", "compute_bounds", "compute_qp_inequalities", "compute_qp_equalities"))
 
 
 class QP:
@@ -251,7 +278,8 @@ class QP:
         self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
         self._soft_backends: dict[int, _Backend] = {}
         self._ineq: list[Rows] = []
-        self._diag = np.diag_indices(nv)
+        self._H_diag = _diagonal_view(self.H)
+        self._scratch = np.empty(nv)
 
     # Views of the stacked rows [G; A] of the last build.
     @property
@@ -291,36 +319,62 @@ class QP:
         'bounds' drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0).
         """
         H, c = self.H, self.c
-        H.fill(0.0)
-        c.fill(0.0)
         cap = self.gain_cap
+        first = True
         for task in tasks:
             objective = task.compute_qp_objective(robot)
+            scale = cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else None
+            if first:  # the first term is written, not added to zeros
+                np.copyto(H, objective.H)
+                if scale is None:
+                    np.copyto(c, objective.c)
+                else:  # c is linear in the gain: the term of gain = cap
+                    np.multiply(objective.c, scale, out=c)
+                first = False
+                continue
             np.add(H, objective.H, out=H)
-            if cap is not None and task.gain > cap and task.rate_limited:
-                c += (cap / task.gain) * objective.c  # c is linear in the gain: the term of gain = cap
-            else:
+            if scale is None:
                 np.add(c, objective.c, out=c)
+            else:
+                c += scale * objective.c
+        if first:
+            H.fill(0.0)
+            c.fill(0.0)
         metric = self.metric
-        metric.fill(1.0)
+        weighted = False
         bounds: list[Bounds] = []
         ineq: list[Rows] = []
         eq: list[Rows] = []
         for con in constraints:
-            w = con.compute_metric(robot, dt)
-            if w is not None:
-                np.multiply(metric, w, out=metric)
-            b = con.compute_bounds(robot, dt)
-            if b is not None and not (relax == "bounds" and b.relaxable):
-                bounds.append(b)
-            rows = con.compute_qp_inequalities(robot, dt)
-            if rows is not None and rows.vector.size:
-                ineq.append(rows)
-            rows = con.compute_qp_equalities(robot, dt)
-            if rows is not None and rows.vector.size:
-                eq.append(rows)
-        np.minimum(metric, self.metric_cap, out=metric)
-        H[self._diag] += self.regularization * metric
+            metric_hook, bounds_hook, ineq_hook, eq_hook = _hooks(type(con))
+            if metric_hook:
+                w = con.compute_metric(robot, dt)
+                if w is not None:
+                    if weighted:
+                        np.multiply(metric, w, out=metric)
+                    else:
+                        np.copyto(metric, w)
+                        weighted = True
+            if bounds_hook:
+                b = con.compute_bounds(robot, dt)
+                if b is not None and not (relax == "bounds" and b.relaxable):
+                    bounds.append(b)
+            if ineq_hook:
+                rows = con.compute_qp_inequalities(robot, dt)
+                if rows is not None and rows.vector.size:
+                    ineq.append(rows)
+            if eq_hook:
+                rows = con.compute_qp_equalities(robot, dt)
+                if rows is not None and rows.vector.size:
+                    eq.append(rows)
+        diag = self._H_diag
+        if weighted:
+            np.minimum(metric, self.metric_cap, out=metric)
+            np.multiply(metric, self.regularization, out=self._scratch)
+            np.add(diag, self._scratch, out=diag)
+        else:  # all ones: the regulariser is ε on the diagonal
+            metric.fill(1.0)
+            np.add(diag, self.regularization, out=diag)
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
         np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
         np.minimum(ub, INF, out=self._ub_solver)
