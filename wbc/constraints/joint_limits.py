@@ -68,12 +68,14 @@ class JointLimitConstraint(Constraint):
         self._inv_a = 1.0 / a
         self._inv_j = 1.0 / j
         # A contiguous index is read and written through a slice: views, no fancy-index copies.
-        contiguous = n > 0 and self.index[-1] - self.index[0] == n - 1
-        self._sel = slice(int(self.index[0]), int(self.index[-1]) + 1) if contiguous else self.index
+        self._contiguous = n > 0 and self.index[-1] - self.index[0] == n - 1
+        self._sel = slice(int(self.index[0]), int(self.index[-1]) + 1) if self._contiguous else self.index
         # Work buffers of the stacked sides, (2n,), reused every tick.
         self._room, self._inside, self._B, self._D = (np.empty(2 * n) for _ in range(4))
-        self._toward, self._gained, self._step, self._t1, self._t2 = (np.empty(2 * n) for _ in range(5))
-        self._change = np.empty(2 * n)  # [s₁ − s₀; s₀ − s₁] on the bounded joints, from ``observe``
+        self._step, self._t1 = np.empty(2 * n), np.empty(2 * n)
+        self._change = np.empty(2 * n)  # the positive part of [s₁ − s₀; s₀ − s₁] on the bounded joints
+        self._mq, self._mg, self._mt, self._mw = (np.empty(n) for _ in range(4))  # metric work buffers
+        self._away = np.empty(n, dtype=bool)
         self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
         self.weighting = weighting
@@ -81,12 +83,20 @@ class JointLimitConstraint(Constraint):
         self._lower = np.full(robot.nv, -np.inf)
         self._upper = np.full(robot.nv, np.inf)
         self._metric = np.ones(robot.nv)
+        self._bounds = Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)  # the buffers, rewritten
 
     def _set_dt(self, dt: float) -> None:
         self._dt = dt
         self._B0 = 1.0 + self._half_a / (self._j * dt)  # B at zero acceleration
-        self._B1 = 1.0 / (self._j * dt)                 # ∂B/∂a₀
-        self._k = 2.0 / (self._a * dt * dt)
+        dt2 = dt * dt
+        self._Bx = 1.0 / (self._j * dt * dt2)  # ∂B/∂x with x = a₀⁺·dt², the positive step change
+        # The D reduction, gained·((a_b/2 + a₀⁺)/j + gained/a_b) with gained = (a₀⁺)²/(2j), as a polynomial
+        # x²·(p₂ + p₃x + p₄x²) in x (Horner: 6 array operations instead of 11).
+        inv_2j = self._inv_2j
+        self._p2 = inv_2j * self._half_a * self._inv_j / dt2**2
+        self._p3 = inv_2j * self._inv_j / dt2**3
+        self._p4 = inv_2j * inv_2j * self._inv_a / dt2**4
+        self._k = 2.0 / (self._a * dt2)
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
         if dt != self._dt:
@@ -101,19 +111,16 @@ class JointLimitConstraint(Constraint):
             B[:] = self._B0
             D[:] = inside
         else:
-            toward, t1, t2 = self._toward, self._t1, self._t2
-            np.divide(self._change, dt * dt, out=toward)  # [acceleration; −acceleration]
-            np.maximum(toward, 0.0, out=toward)
-            np.multiply(self._B1, toward, out=B)
+            x, t = self._change, self._t1  # x: the positive part of the step change, from ``observe``
+            np.multiply(self._Bx, x, out=B)
             np.add(self._B0, B, out=B)
-            gained = np.multiply(toward, toward, out=self._gained)
-            np.multiply(gained, self._inv_2j, out=gained)  # speed still added while the acceleration is undone
-            np.add(self._half_a, toward, out=t1)
-            np.multiply(t1, self._inv_j, out=t1)
-            np.multiply(gained, self._inv_a, out=t2)
-            np.add(t2, t1, out=t1)
-            np.multiply(gained, t1, out=t1)
-            np.subtract(inside, t1, out=D)
+            np.multiply(self._p4, x, out=t)
+            np.add(t, self._p3, out=t)
+            np.multiply(t, x, out=t)
+            np.add(t, self._p2, out=t)
+            np.multiply(t, x, out=t)
+            np.multiply(t, x, out=t)
+            np.subtract(inside, t, out=D)
             np.maximum(D, 0.0, out=D)
         # Brakeable step (the positive root, cancellation-free) inside the margins; within a margin but inside
         # the limit, no step further toward it (a hard push back would override obstacle rows); beyond the
@@ -129,24 +136,45 @@ class JointLimitConstraint(Constraint):
         beyond = self._beyond
         np.less(self._hi, q, out=beyond[:n])
         np.less(q, self._lo, out=beyond[n:])
-        if beyond.any():  # else the term below is ±0 and adding it changes nothing
+        if np.count_nonzero(beyond):  # else the term below is ±0 and adding it changes nothing
             step += np.minimum(room, 0.0) * beyond
-        self._upper[self._sel] = step[:n]
-        self._lower[self._sel] = -step[n:]
-        return Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)
+        if self._contiguous:
+            self._upper[self._sel] = step[:n]
+            np.negative(step[n:], out=self._lower[self._sel])
+        else:
+            self._upper[self._sel] = step[:n]
+            self._lower[self._sel] = -step[n:]
+        return self._bounds
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """w (nv,): ``wbc.analysis.penalties.motion_joint_limit_weights`` on the bounded joints (the same
-        formula, P eq 14, on precomputed ranges: the generic function costs ~10x more per tick)."""
+        formula, P eq 14, on precomputed ranges and reused buffers: the generic function costs ~10x more per
+        tick)."""
         if not self.weighting:
             return None
         lo, hi = self._lo, self._hi
-        q = np.minimum(np.maximum(robot.q[self.index], self._lo_eps), self._hi_eps)
-        g = self._span2 * (2.0 * q - hi - lo) / (4.0 * ((hi - q) * (q - lo)) ** 2)
-        w = 1.0 + np.minimum(np.abs(g), WEIGHT_CAP)
-        if self._last_step is not None:
-            w[self._last_step[self.index] * (q - self._mid) < 0.0] = 1.0
-        self._metric[self.index] = w
+        q, g, t = self._mq, self._mg, self._mt
+        np.maximum(robot.q[self._sel], self._lo_eps, out=q)
+        np.minimum(q, self._hi_eps, out=q)
+        # g = span²·(2q − hi − lo) / (4·((hi − q)(q − lo))²)
+        np.multiply(2.0, q, out=g)
+        np.subtract(g, hi, out=g)
+        np.subtract(g, lo, out=g)
+        np.multiply(self._span2, g, out=g)
+        np.subtract(hi, q, out=t)
+        np.multiply(t, np.subtract(q, lo, out=self._mw), out=t)
+        np.square(t, out=t)
+        np.multiply(4.0, t, out=t)
+        np.divide(g, t, out=g)
+        np.abs(g, out=g)
+        w = self._mw
+        np.minimum(g, WEIGHT_CAP, out=w)
+        np.add(w, 1.0, out=w)
+        if self._last_step is not None:  # no weight unless the joint last moved toward its nearer limit
+            np.subtract(q, self._mid, out=t)
+            np.multiply(self._last_step[self._sel], t, out=t)
+            w[np.less(t, 0.0, out=self._away)] = 1.0
+        self._metric[self._sel] = w
         return self._metric
 
     def observe(self, step: np.ndarray) -> None:
@@ -155,6 +183,7 @@ class JointLimitConstraint(Constraint):
         n = self.index.size
         np.subtract(self._steps[1][self._sel], self._steps[0][self._sel], out=self._change[:n])
         np.negative(self._change[:n], out=self._change[n:])
+        np.maximum(self._change, 0.0, out=self._change)  # only an acceleration toward a limit matters
 
     def reset(self) -> None:
         self._last_step = None
