@@ -8,9 +8,10 @@ base step into a forward speed and a yaw rate, and those into wheel speeds (``ba
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from wbc.base_kinematics import lateral_row
 from wbc.constraints.base import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
@@ -34,22 +35,33 @@ class NonHolonomicBase(Constraint):
         half = 0.5 * self.geometry.track_width
         # Wheel rows ±(Δs ∓ (b/2)Δψ): the yaw column is fixed, the x/y columns follow the heading.
         self._ineq[:, byaw] = (-half, half, half, -half)
-        self._signs = np.array([1.0, 1.0, -1.0, -1.0])
-        self._zero = np.zeros(1)
+        self._columns = tuple(int(i) for i in self.base)
+        self._dt = np.nan
+        # The rows are rewritten in place every tick: one Rows each, built once.
+        self._eq_rows = Rows(self._eq, np.zeros(1), ("lateral",))
+        self._ineq_rows = Rows(self._ineq, self._h, ("wheel_left+", "wheel_right+", "wheel_left-", "wheel_right-"))
 
     def yaw(self, robot: RobotModel) -> float:
         return float(robot.q[self.base[2]])
 
     def compute_qp_equalities(self, robot: RobotModel, dt: float) -> Rows:
-        self._eq[0, self.base] = lateral_row(self.yaw(robot))
-        return Rows(self._eq, self._zero, ("lateral",))
+        yaw = self.yaw(robot)
+        bx, by, _ = self._columns
+        self._eq[0, bx], self._eq[0, by] = -math.sin(yaw), math.cos(yaw)  # ``lateral_row``, without an array
+        return self._eq_rows
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
         if not self.wheel_limits:
             return None
         yaw = self.yaw(robot)
-        bx, by, _ = self.base
-        self._ineq[:, bx] = self._signs * np.cos(yaw)
-        self._ineq[:, by] = self._signs * np.sin(yaw)
-        self._h.fill(self.geometry.wheel_radius * self.geometry.max_wheel_speed * dt)
-        return Rows(self._ineq, self._h, ("wheel_left+", "wheel_right+", "wheel_left-", "wheel_right-"))
+        bx, by, _ = self._columns
+        c, s = math.cos(yaw), math.sin(yaw)
+        G = self._ineq  # only the heading columns change: rows ±(cos ψ, sin ψ)
+        G[0, bx] = G[1, bx] = c
+        G[2, bx] = G[3, bx] = -c
+        G[0, by] = G[1, by] = s
+        G[2, by] = G[3, by] = -s
+        if dt != self._dt:
+            self._h.fill(self.geometry.wheel_radius * self.geometry.max_wheel_speed * dt)
+            self._dt = dt
+        return self._ineq_rows
