@@ -40,13 +40,9 @@ from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array, joint_weight_scale
 
-_AXIS_ONLY = np.array([1.0, 0.0])
-# ε as (3, 9): (x × m)_r = Σ_{s,u} ε_rsu x_s m_u with (s, u) flattened
-_LEVI_CIVITA = np.zeros((3, 9))
-for _r, _s, _u in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _LEVI_CIVITA[_r, 3 * _s + _u], _LEVI_CIVITA[_r, 3 * _u + _s] = 1.0, -1.0
-# [ω; a] rows of a Jacobian, for the two sums of ``_evaluate``
-_OMEGA_FIRST = np.array([3, 4, 5, 0, 1, 2])
+# Rows of the hand Jacobian [a; ω] gathered for the cross products of ``_evaluate``: a (3), then [a; ω] with
+# rows rolled by one (x_{r+1}) and by two (x_{r+2}), since (x × m)_r = x_{r+1} m_{r+2} − x_{r+2} m_{r+1}
+_CROSS_ROWS = np.array([0, 1, 2, 1, 2, 0, 4, 5, 3, 2, 0, 1, 5, 3, 4])
 
 
 # Relative eigen-gap below which ``_eigh3`` defers to LAPACK: its cross-product eigenvectors lose
@@ -139,10 +135,16 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        # [i ≽ k; −(i ≺ k)] for chain joint i and joint k (velocity order is path order), shape (2, 1, m, nv);
-        # the sign is the one of M_i × ω̃_i = −ω̃_i × M_i
-        at_or_after = self.chain_indices[:, None] >= np.arange(self.nv)[None, :]
+        # [i ≽ k; −(i ≺ k)] for chain joint i and path joint k (velocity order is path order), shape (2, 1, m, p);
+        # the sign is the one of M_i × ω̃_i = −ω̃_i × M_i. Columns off the path are zero in the hand Jacobian, so
+        # the rows are computed over the path and scattered into (2, nv) once.
+        at_or_after = self.chain_indices[:, None] >= self.path_indices[None, :]
         self._masks = np.stack((at_or_after, -1.0 * ~at_or_after))[:, None].astype(float)
+        # flat indices into the C-ordered (6, nv) Jacobian: one ``take`` each instead of 2-D fancy indexing
+        self._chain_gather = _CROSS_ROWS[:, None] * self.nv + self.chain_indices[None, :]  # (15, m)
+        self._path_gather = np.array([3, 4, 5, 0, 1, 2])[:, None] * self.nv + self.path_indices[None, :]  # [ω; a]
+        self._scatter = np.zeros((self.path_indices.size, self.nv))  # rows over the path → rows over all joints
+        self._scatter[np.arange(self.path_indices.size), self.path_indices] = 1.0
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
@@ -171,8 +173,11 @@ class EllipsoidAlignmentTask(Task):
         c, rho, _ = self._evaluate(robot)
         return c, rho
 
-    def _evaluate(self, robot: RobotModel) -> tuple[float, float, np.ndarray]:
-        """(θ̂ᵀv₁ ≥ 0, ρ, [∂e_axis/∂q; ∂ρ/∂q] (2, nv)) at the robot's configuration.
+    def _evaluate(self, robot: RobotModel, axis_scale: float = 1.0, rho_scale: float = 1.0
+                  ) -> tuple[float, float, np.ndarray]:
+        """(θ̂ᵀv₁ ≥ 0, ρ, the Jacobian rows [axis_scale·∂e_axis/∂q; rho_scale·∂ρ/∂q] (2, nv)) at the robot's
+        configuration; the ρ row is zero when inactive (ρ ≥ ρ_t without ``hold_elongation``). The scales are
+        folded into S on floats, so √W costs the objective no NumPy call.
 
         Both rows are contractions ⟨H̃_k, S J̃_v⟩ of the scaled Hessian H̃_k = ∂J̃_v/∂q_k with a symmetric
         S (3, 3), because xᵀ(∂A/∂q_k)y = ⟨H̃_k, (xyᵀ + yxᵀ)J̃_v⟩ (module docstring):
@@ -182,11 +187,12 @@ class EllipsoidAlignmentTask(Task):
             ⟨H̃_k, M⟩ = ω_k · Σ_{i ≽ k} (ã_i × M_i) + a_k · Σ_{i ≺ k} (M_i × ω̃_i)
         (ã_i, ω̃_i the chain's scaled columns; ω_k, a_k the hand Jacobian's, zero off the path): one product
         of the cross products with the masked [ω; a] rows, so the (p, 3, m) Hessian is never formed.
+        The products run over the path's p columns (the hand Jacobian is zero elsewhere), scattered at the end.
         """
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         J = robot.jacobian(self.frame)
-        J_chain = J[:, self.chain_indices]  # [ã; ω̃] (6, m), a copy
+        J_chain = J.take(self._chain_gather)  # [ã; [ã; ω̃] rolled by one; rolled by two] (15, m), a copy
         if self._scale is not None:
             J_chain *= self._scale
         J_v = J_chain[:3]
@@ -209,34 +215,34 @@ class EllipsoidAlignmentTask(Task):
         num = cos1 * cos1 * lam1 + cos2 * cos2 * lam2 + cos3 * cos3 * lam3  # θ̂ᵀAθ̂
         k3, k2 = cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)
         yx, yy, yz = k3 * v3x + k2 * v2x, k3 * v3y + k2 * v2y, k3 * v3z + k2 * v2z
-        sa, st, se = -2.0 * cos1, 2.0 / trace, 2.0 * num / trace**2
+        rho = num / trace
+        if not (self.hold_elongation or rho < self.rho_target):
+            rho_scale = 0.0
+        sa, st, se = -2.0 * axis_scale * cos1, 2.0 * rho_scale / trace, 2.0 * rho_scale * num / trace**2
         (txx, txy, txz), (_, tyy, tyz), (_, _, tzz) = self._theta_outer
         # S_axis = sa·(y v₁ᵀ + v₁ yᵀ), S_ρ = st·θ̂θ̂ᵀ − se·I, unrolled on floats (cheaper than NumPy at 3×3)
         axy, axz, ayz = sa * (yx * v1y + v1x * yy), sa * (yx * v1z + v1x * yz), sa * (yy * v1z + v1y * yz)
         rxy, rxz, ryz = st * txy, st * txz, st * tyz
-        S = [[2.0 * sa * yx * v1x, axy, axz], [axy, 2.0 * sa * yy * v1y, ayz], [axz, ayz, 2.0 * sa * yz * v1z],
-             [st * txx - se, rxy, rxz], [rxy, st * tyy - se, ryz], [rxz, ryz, st * tzz - se]]
-        M = np.dot(S, J_v)  # rows [M_axis; M_ρ] (6, m)
-        # Z[n, x] = x × M_n for x ∈ {ã, ω̃}, columnwise: the products x_s M_u of every pair of components,
-        # contracted with the Levi-Civita symbol
-        products = J_chain.reshape(1, 2, 3, 1, -1) * M.reshape(2, 1, 1, 3, -1)
-        Z = np.matmul(_LEVI_CIVITA, products.reshape(4, 9, -1))  # (n, x) pairs, 3, m
-        # ⟨H̃_k, M_n⟩ = Σ over the chain of Z[n, ã]·(ω_k where i ≽ k) − Z[n, ω̃]·(a_k where i ≺ k)
-        weights = self._masks * J[_OMEGA_FIRST].reshape(2, 3, 1, -1)  # (x, 3, m, nv)
-        rows = np.dot(Z.reshape(2, -1), weights.reshape(-1, self.nv))
-        return abs(cos1), num / trace, rows
-
-    def _rows(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, bool]:
-        """(e (2,), the two Jacobian rows (2, nv), whether the ρ row's Jacobian is active)."""
-        c, rho, rows = self._evaluate(robot)
-        e_rho = min(rho - self.rho_target, 0.0)
-        return np.array([1.0 - c * c, e_rho]), rows, self.hold_elongation or e_rho < 0.0
+        sxx, syy, szz = 2.0 * sa * yx * v1x, 2.0 * sa * yy * v1y, 2.0 * sa * yz * v1z
+        pxx, pyy, pzz = st * txx - se, st * tyy - se, st * tzz - se
+        # S's rows rolled by two then by one, so that M's rows come out as the m_{r+2}, m_{r+1} of the cross
+        # products: [S_axis, S_ρ] rows (z, x, y), then rows (y, z, x)
+        S = np.array((axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
+                      rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
+                      axy, syy, ayz, axz, ayz, szz, sxx, axy, axz,
+                      rxy, pyy, ryz, rxz, ryz, pzz, pxx, rxy, rxz)).reshape(12, 3)
+        M = np.dot(S, J_v).reshape(2, 2, 1, 3, -1)  # [rolled by two, rolled by one] × [M_axis, M_ρ]
+        J_rolled = J_chain[3:].reshape(2, 1, 2, 3, -1)  # [rolled by one, rolled by two] × [ã, ω̃]
+        # Z[n, x] = x × M_n (3, m) for x ∈ {ã, ω̃}, every pair (n, x) in one broadcast
+        Z = J_rolled[0] * M[0] - J_rolled[1] * M[1]  # (n, x, 3, m)
+        # ⟨H̃_k, M_n⟩ = Σ over the chain of Z[n, ã]·(ω_k where i ≽ k) − Z[n, ω̃]·(a_k where i ≺ k), over the path
+        weights = self._masks * J.take(self._path_gather).reshape(2, 3, 1, -1)  # (x, 3, m, p)
+        rows = np.dot(np.dot(Z.reshape(2, -1), weights.reshape(Z[0].size, -1)), self._scatter)
+        return abs(cos1), rho, rows
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-        e, J, rho_active = self._rows(robot)
-        if not rho_active:
-            J[1] = 0.0
-        return e, J
+        c, rho, J = self._evaluate(robot)
+        return np.array([1.0 - c * c, min(rho - self.rho_target, 0.0)]), J
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
@@ -245,12 +251,14 @@ class EllipsoidAlignmentTask(Task):
         return self.compute_error_and_jacobian(robot)[1]
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        e, J, rho_active = self._rows(robot)
         sw = self.row_sqrt_weights(2)
-        Jt = J * (sw if rho_active else sw * _AXIS_ONLY)[:, None]  # √W J (2, nv)
+        if sw is not getattr(self, "_sw_of", None):
+            self._sw_of, self._sw_floats = sw, sw.tolist()
+        sw_axis, sw_rho = self._sw_floats
+        c, rho, Jt = self._evaluate(robot, sw_axis, sw_rho)  # √W J (2, nv)
+        e_axis, e_rho = sw_axis * (1.0 - c * c), sw_rho * min(rho - self.rho_target, 0.0)  # √W e
         H = np.dot(Jt.T, Jt)
-        sw_e = sw * e
-        c = np.dot(self.gain * sw_e, Jt)
+        c = np.dot((self.gain * e_axis, self.gain * e_rho), Jt)
         if self.lm_damping > 0.0:
-            add_to_diagonal(H, self.lm_damping * float(np.dot(sw_e, sw_e)))
+            add_to_diagonal(H, self.lm_damping * (e_axis * e_axis + e_rho * e_rho))
         return Objective(H, c)
