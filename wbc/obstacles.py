@@ -282,8 +282,8 @@ class Scene:
         self._path = np.zeros(m.nq)
         self._q_last = np.zeros(m.nq)
         self._step = np.zeros(m.nq)
-        self._calls = [(k, int(a), int(b), self._fromto[k]) for k, (a, b) in enumerate(zip(self._geom_a, self._geom_b,
-                                                                                          strict=True))]
+        self._calls = [(int(a), int(b), self._fromto[k]) for k, (a, b) in enumerate(zip(self._geom_a, self._geom_b,
+                                                                                       strict=True))]
 
     def query(self, q: np.ndarray) -> DistanceQuery:
         """Distances, witness points, normals and distance Jacobians of the pairs within the cutoff at q (nq,).
@@ -300,56 +300,60 @@ class Scene:
         (report it outside the cutoff without a call) uses the coherence bound, which is sound for any
         sequence of queried configurations.
         """
-        m, d, cutoff, distance = self.model, self.data, self.cutoff, mujoco.mj_geomDistance
-        horizon = cutoff + _HORIZON
-        d.qpos[:] = self.robot.q
+        m, d, cutoff, q = self.model, self.data, self.cutoff, self.robot.q
+        d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        q = self.robot.q
-        np.subtract(q, self._q_last, out=self._step)
-        np.abs(self._step, out=self._step)
-        self._path += self._step
+        step = np.subtract(q, self._q_last, out=self._step)
+        np.abs(step, out=step)
+        self._path += step
         self._q_last[:] = q
         moved = self._lipschitz @ self._path
         # Only pairs whose lower bound from their last exact look has fallen below the cutoff are looked at
         # again; written as "not ≥" so that an unbounded joint (inf · 0 = nan) always forces a look.
-        look = ~(self._level - moved >= cutoff + _SLACK)
-        level = self._level
-        active, dist = [], []
+        look = ~(np.subtract(self._level, moved) >= cutoff + _SLACK)
+        looked = np.flatnonzero(look)
         # The distance is asked up to cutoff + _HORIZON so that a pair outside the cutoff keeps a bound that
-        # lets it be skipped for the next ticks (distmax does not change the work of a call).
-        for k, ga, gb, row in compress(self._calls, look.tolist()):
-            r = distance(m, d, ga, gb, horizon, row)
-            level[k] = r + moved[k]  # r exact below the horizon; r = horizon means d ≥ horizon
-            if r < cutoff:
-                active.append(k)
-                dist.append(r)
-        idx = np.array(active, dtype=int)
+        # lets it be skipped for the next ticks (distmax does not change the work of a call). Each call writes
+        # its witness points into the pair's row of _fromto; the loop does nothing else, as every
+        # per-iteration Python operation costs about as much as a call.
+        distance, horizon = mujoco.mj_geomDistance, cutoff + _HORIZON
+        r = np.array([distance(m, d, ga, gb, horizon, row) for ga, gb, row in compress(self._calls, look.tolist())])
+        self._level[looked] = r + moved[looked]  # r exact below the horizon; r = horizon means d ≥ horizon
+        within = r < cutoff
+        idx = looked[within]
+        dist = r[within]
         K = idx.size
+        if K == 0:
+            return DistanceQuery(idx, dist, np.zeros((0, 6)), np.zeros((0, 3)), np.zeros((0, self.robot.nv)),
+                                 len(self.pairs))
         ft = self._fromto[idx]
-        dist = np.array(dist)
         # w = [e, p_b × p_a] / d = [u, −(u × p_a)] with e = p_a − p_b, u = e/d: the gradient direction for
-        # either sign of d (MuJoCo's segment runs from geom a to geom b, |e| = |d|).
-        w = np.empty((K, 6))
-        np.subtract(ft[:, :3], ft[:, 3:], out=w[:, :3])
-        g = ft[:, _CROSS]
-        np.multiply(g[:, :3], g[:, 3:6], out=w[:, 3:])
-        np.multiply(g[:, 6:9], g[:, 9:], out=g[:, :3])
-        w[:, 3:] -= g[:, :3]
-        touching = np.abs(dist) <= 1e-9
-        if touching.any():
-            # The geoms just touch: use the direction between the centres, through the contact point.
-            c = d.geom_xpos[self._geom_a[idx]] - d.geom_xpos[self._geom_b[idx]]
-            c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
-            p_a = ft[:, :3]
-            cross = c[:, _NEXT] * p_a[:, _PREV] - c[:, _PREV] * p_a[:, _NEXT]
-            w[touching] = np.hstack([c, -cross])[touching]
-            w[~touching] /= dist[~touching, None]
+        # either sign of d (MuJoCo's segment runs from geom a to geom b, |e| = |d|). Computed as w.T (6, K)
+        # from the points' columns pts = ft.T: every operand is then a contiguous block of rows, several times
+        # cheaper per numpy call than the strided column slices of (K, 6).
+        pts = ft.T.copy()
+        w = np.empty((6, K))
+        np.subtract(pts[:3], pts[3:], out=w[:3])
+        g = np.multiply(pts[_CROSS_B], pts[_CROSS_A])
+        np.subtract(g[:3], g[3:], out=w[3:])
+        if dist.min() > 1e-9:  # the common case, one scalar test: no pair touches or penetrates
+            w /= dist
         else:
-            w /= dist[:, None]
+            touching = np.abs(dist) <= 1e-9
+            if touching.any():
+                # The geoms just touch: use the direction between the centres, through the contact point.
+                c = d.geom_xpos[self._geom_a[idx]] - d.geom_xpos[self._geom_b[idx]]
+                c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
+                p_a = ft[:, :3]
+                cross = c[:, _NEXT] * p_a[:, _PREV] - c[:, _PREV] * p_a[:, _NEXT]
+                w[:, touching] = np.hstack([c, -cross])[touching].T
+                w[:, ~touching] /= dist[~touching]
+            else:
+                w /= dist
         # ∂d/∂q = uᵀ(J_a − J_b) with J_p = (J_v − [p]× J_ω)·support(body), from Pinocchio's WORLD data.J.
-        jacobian = w @ self.robot.data.J
+        jacobian = w.T @ self.robot.data.J
         jacobian *= self._support_diff[idx]
-        return DistanceQuery(idx, dist, ft, -w[:, :3], jacobian, len(self.pairs))
+        return DistanceQuery(idx, dist, ft, np.negative(w[:3].T), jacobian, len(self.pairs))
 
 
 # Tolerance of the skip test, m: well above mj_geomDistance's round-off, far below any margin.
@@ -378,8 +382,10 @@ def _motion_bound(m: mujoco.MjModel, geom: int) -> np.ndarray:
     return out
 
 
-# Columns of a fromto row (p_a, p_b) for (p_b × p_a)_i = pb_{i+1} pa_{i+2} − pb_{i+2} pa_{i+1}.
-_CROSS = np.array([4, 5, 3, 2, 0, 1, 5, 3, 4, 1, 2, 0])
+# Coordinates of a fromto row (p_a, p_b) for (p_b × p_a)_i = pb_{i+1} pa_{i+2} − pb_{i+2} pa_{i+1}: the
+# products _CROSS_B · _CROSS_A hold both terms, the first in entries 0:3 and the second in 3:6.
+_CROSS_B = np.array([4, 5, 3, 5, 3, 4])
+_CROSS_A = np.array([2, 0, 1, 1, 2, 0])
 # Index rotations for a row-wise cross product: (a × b)_i = a_{i+1} b_{i+2} − a_{i+2} b_{i+1}.
 _NEXT = np.array([1, 2, 0])
 _PREV = np.array([2, 0, 1])

@@ -79,7 +79,7 @@ class ObstacleConstraint(Constraint):
         self._every_pair = bool(self._selected.all())
         self.reset()
         self._v_max = scene.robot.limits.velocity
-        self._labels = [f"{a}|{b}" for a, b in scene.pairs]
+        self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)  # gathered by index
         self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
         self._h = np.zeros(max(self.pairs.size, 1))
         self._dt = None
@@ -131,26 +131,20 @@ class ObstacleConstraint(Constraint):
         brake = np.divide(g, root, out=g)
         # A pair needs a row where the damper acts or where braking could bind a fast approach, and only if
         # the velocity limits allow an approach that fast at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
-        fastest = np.abs(jac) @ self._v_dt
+        # Inside d_i, h = min(brake, damper) (the damper is negative below d_stop: separate); outside, h = brake,
+        # kept only below the max approach step as well.
         inside = dist < self.d_i
-        # Outside d_i, h = brake: keep if brake < min(fastest, max approach); inside, decided per pair below.
-        candidates = np.flatnonzero(inside | (brake < np.minimum(fastest, self.max_approach_speed * dt)))
-        if candidates.size == 0:
-            return None
-        keep, bounds, k = [], [], self._k
-        for r, d, b, v in zip(candidates.tolist(), dist[candidates].tolist(), brake[candidates].tolist(),
-                              fastest[candidates].tolist(), strict=True):
-            h = min(b, k * (d - d_stop)) if d < self.d_i else b  # the damper is negative below d_stop: separate
-            if h < v:
-                keep.append(r)
-                bounds.append(h)
-        m = len(keep)
+        damper = np.subtract(dist, d_stop)
+        damper *= self._k
+        h = np.minimum(brake, damper, out=brake, where=inside)
+        fastest = np.abs(jac) @ self._v_dt
+        keep = np.flatnonzero((h < fastest) & (inside | (h < self.max_approach_speed * dt)))
+        m = keep.size
         if m == 0:
             return None
         np.negative(jac[keep], out=self._rows[:m])
-        self._h[:m] = bounds
-        labels = self._labels
-        return Rows(self._rows[:m], self._h[:m], tuple(labels[i] for i in active[keep].tolist()))
+        np.take(h, keep, out=self._h[:m])
+        return Rows(self._rows[:m], self._h[:m], tuple(self._labels[active[keep]].tolist()))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
