@@ -85,34 +85,40 @@ class PoseObjective:
         self.rows = rows
         self._B = np.zeros((6, 6))  # off-diagonal blocks stay zero: position and rotation are decoupled
         self._e = np.empty(6)
-        self._sw: np.ndarray | None = None  # the √W (k,) that ``_sw_col`` and B's constant blocks were set from
+        # views made once: each slice costs a NumPy call per tick
+        self._B_rows, self._B_p, self._B_R = self._B[rows], self._B[:3, :3], self._B[3:, 3:]
+        self._e_rows, self._e_p, self._e_R = self._e[rows], self._e[:3], self._e[3:]
+        self._sw: np.ndarray | None = None  # the √W (k,) that the weight-dependent members were set from
+        self._gain: float | None = None  # the gain ``_gain_sw`` was set from
 
     def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
                  p_target: np.ndarray, rotation: np.ndarray | None = None) -> Objective:
         """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω]; ``rotation``
         (3, 3) is Ω's block (J's axes to the error's axes), None for the identity."""
-        rows, B, e = self.rows, self._B, self._e
+        rows = self.rows
         sw = task.row_sqrt_weights(rows.stop - rows.start)
-        if sw is not self._sw:  # the weight was set: refresh what depends on it only
-            self._sw, self._sw_col = sw, np.zeros((6, 1))
-            self._sw_col[rows, 0] = sw
-            B[:3, :3] = np.diag(self._sw_col[:3, 0])
+        if sw is not self._sw or task.gain != self._gain:  # the weight or the gain was set
+            sw_col = np.zeros((6, 1))
+            sw_col[rows, 0] = sw
+            self._sw_p, self._sw_R = sw_col[:3], sw_col[3:]
+            self._B_p[...] = np.diag(sw_col[:3, 0])
+            self._sw, self._gain, self._gain_sw = sw, task.gain, task.gain * sw
         if rows.start == 0:
-            np.subtract(p, p_target, out=e[:3])
+            np.subtract(p, p_target, out=self._e_p)
             if rotation is not None:
-                np.multiply(self._sw_col[:3], rotation, out=B[:3, :3])
+                np.multiply(self._sw_p, rotation, out=self._B_p)
         if rows.stop == 6:
             R_err = np.dot(R, R_target.T)
-            e[3:] = pin.log3(R_err)
+            self._e_R[...] = pin.log3(R_err)
             L = pin.Jlog3(R_err).T
             if rotation is not None:
                 L = np.dot(L, rotation)
-            np.multiply(self._sw_col[3:], L, out=B[3:, 3:])
-        Jt = np.dot(B[rows], J)  # √W J_e (k, nv)
+            np.multiply(self._sw_R, L, out=self._B_R)
+        Jt = np.dot(self._B_rows, J)  # √W J_e (k, nv)
         H = np.dot(Jt.T, Jt)
-        sw_e = sw * e[rows]
-        c = np.dot(task.gain * sw_e, Jt)
+        c = np.dot(self._gain_sw * self._e_rows, Jt)
         if task.lm_damping > 0.0:
+            sw_e = sw * self._e_rows
             add_to_diagonal(H, task.lm_damping * float(np.dot(sw_e, sw_e)))
         return Objective(H, c)
 
