@@ -311,7 +311,7 @@ class Scene:
         # Only pairs whose lower bound from their last exact look has fallen below the cutoff are looked at
         # again; written as "not ≥" so that an unbounded joint (inf · 0 = nan) always forces a look.
         look = ~(np.subtract(self._level, moved) >= cutoff + _SLACK)
-        looked = np.flatnonzero(look)
+        looked = look.nonzero()[0]  # flatnonzero's wrapper costs as much again
         # The distance is asked up to cutoff + _HORIZON so that a pair outside the cutoff keeps a bound that
         # lets it be skipped for the next ticks (distmax does not change the work of a call). Each call writes
         # its witness points into the pair's row of _fromto; the loop does nothing else, as every

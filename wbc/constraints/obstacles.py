@@ -122,6 +122,7 @@ class ObstacleConstraint(Constraint):
         d_stop, B, c = self.d_s + self.lag_margin, self._B, self._c
         # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root; 0 for gap ≤ 0).
         g = np.subtract(dist, d_stop)
+        damper = np.multiply(g, self._k)  # the damper's bound k·(d − d_stop), used inside d_i
         np.maximum(g, 0.0, out=g)
         root = np.multiply(g, c)
         root += B * B
@@ -134,11 +135,9 @@ class ObstacleConstraint(Constraint):
         # Inside d_i, h = min(brake, damper) (the damper is negative below d_stop: separate); outside, h = brake,
         # kept only below the max approach step as well.
         inside = dist < self.d_i
-        damper = np.subtract(dist, d_stop)
-        damper *= self._k
         h = np.minimum(brake, damper, out=brake, where=inside)
         fastest = np.abs(jac) @ self._v_dt
-        keep = np.flatnonzero((h < fastest) & (inside | (h < self.max_approach_speed * dt)))
+        keep = ((h < fastest) & (inside | (h < self.max_approach_speed * dt))).nonzero()[0]
         m = keep.size
         if m == 0:
             return None
@@ -162,7 +161,8 @@ class ObstacleConstraint(Constraint):
         fprime = np.multiply(d_eff, -p.alpha)
         np.exp(fprime, out=fprime)
         fprime *= inv if p.beta == 1.0 else inv**p.beta
-        inv *= p.beta
+        if p.beta != 1.0:
+            inv *= p.beta
         inv += p.alpha
         fprime *= inv
         grad = fprime @ jac
