@@ -6,8 +6,14 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from wbc.robot import RobotModel
+
+# Property tests draw the same examples on every run and machine (no example database, derandomised):
+# CI must not fail by chance, and a failure found once must reproduce from the test alone.
+settings.register_profile("wbc", derandomize=True, database=None, print_blob=True)
+settings.load_profile("wbc")
 
 
 @pytest.fixture(scope="session")

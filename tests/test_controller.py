@@ -119,9 +119,8 @@ def test_invariants_hold_from_random_starts_and_targets(robot, seed, kind, outsi
         assert all("error" in c.diagnostics for c in commands[10:] if c.braking)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 2**31 - 1))
-def test_obstacle_distance_stays_above_stop_distance(robot, table_scene, seed):
+def _push_through_table(robot, table_scene, seed):
+    """The left hand's target 0.4 m below its start, through the table: the dampers must hold d_s."""
     rng = np.random.default_rng(seed)
     q0 = robot.q_home.copy()
     q0[3:] += rng.uniform(-0.1, 0.1, robot.nv - 3)
@@ -134,6 +133,20 @@ def test_obstacle_distance_stays_above_stop_distance(robot, table_scene, seed):
     commands = rollout(ctl, q0, 150)
     check_invariants(robot, q0, commands, table_scene, config.obstacles.stop_distance)
     assert all(not c.braking for c in commands)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1))
+def test_obstacle_distance_stays_above_stop_distance(robot, table_scene, seed):
+    _push_through_table(robot, table_scene, seed)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known limit: the table row and the hand's self-collision rows (own upper arm, torso) conflict, the QP is "
+    "infeasible for ~50 ticks and the soft-rows fallback lets left_hand|torso dip to 18.5 mm against the 20 mm "
+    "stop distance (seed 430 of a random search; 0 of 60 other seeds fail)"))
+def test_conflicting_dampers_can_dip_below_the_stop_distance(robot, table_scene):
+    _push_through_table(robot, table_scene, 430)
 
 
 def test_reachable_target_is_reached(robot):
