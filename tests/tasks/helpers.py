@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import mink
+import mujoco
 import numpy as np
 
-from tests.conftest import central_difference
+from tests.conftest import central_difference, random_q
 from wbc.robot import RobotModel
 from wbc.tasks.base import Objective, Task
 
@@ -36,3 +38,29 @@ def descend(task: Task, robot: RobotModel, q: np.ndarray, steps: int = 20, dampi
         q = np.clip(q + dq, robot.limits.q_min, robot.limits.q_max)
         robot.update(q)
     return start, float(np.linalg.norm(task.compute_error(robot)))
+
+
+def worst_mink_mismatch(ours: Task, theirs, robot: RobotModel, random_target, mink_map, rng: np.random.Generator,
+                        samples: int = 10) -> tuple[float, float]:
+    """Largest |map(e) − e_mink| and |∂map/∂e · J − J_mink| over random targets and configurations.
+
+    ``random_target(robot, rng)`` gives a pin.SE3 target for both tasks; ``mink_map(e, R_target)`` is the
+    documented map from our error to mink's. Samples with a rotation error near π (log₃ jumps) are skipped.
+    """
+    configuration = mink.Configuration(mujoco.MjModel.from_xml_path(str(robot.description.mjcf_path)))
+    worst_e = worst_J = 0.0
+    for _ in range(samples):
+        T_target = random_target(robot, rng)
+        ours.set_target(T_target)
+        theirs.set_target(mink.SE3.from_rotation_and_translation(
+            mink.SO3.from_matrix(T_target.rotation), T_target.translation))
+        q = random_q(robot, rng)
+        robot.update(q)
+        configuration.update(q)
+        e, J = ours.compute_error_and_jacobian(robot)
+        if np.linalg.norm(e[3:]) > 2.8:
+            continue
+        D = central_difference(lambda x, R=T_target.rotation: mink_map(x, R), e, 1e-7)
+        worst_e = max(worst_e, np.abs(mink_map(e, T_target.rotation) - theirs.compute_error(configuration)).max())
+        worst_J = max(worst_J, np.abs(D @ J - theirs.compute_jacobian(configuration)).max())
+    return worst_e, worst_J

@@ -8,8 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tests.conftest import central_difference, random_q
-from tests.tasks.helpers import descend, fd_jacobian_error, generic_objective
+from tests.conftest import random_q
+from tests.tasks.helpers import descend, fd_jacobian_error, generic_objective, worst_mink_mismatch
 from wbc.errors import InputError
 from wbc.tasks.frame import FrameTask
 
@@ -41,28 +41,9 @@ def _mink_map(e: np.ndarray, R_target: np.ndarray) -> np.ndarray:
 
 
 def test_matches_mink_up_to_documented_mapping(robot):
-    rng = np.random.default_rng(2)
-    model = mujoco.MjModel.from_xml_path(str(robot.description.mjcf_path))
-    configuration = mink.Configuration(model)
-    ours = FrameTask(robot, "left_hand_tip")
     theirs = mink.FrameTask("left_hand_tip", "site", position_cost=1.0, orientation_cost=1.0)
-    worst_e = worst_J = 0.0
-    for _ in range(10):
-        T_target = _random_target(robot, rng)
-        ours.set_target(T_target)
-        theirs.set_target(mink.SE3.from_rotation_and_translation(
-            mink.SO3.from_matrix(T_target.rotation), T_target.translation))
-        q = random_q(robot, rng)
-        robot.update(q)
-        configuration.update(q)
-        e, J = ours.compute_error_and_jacobian(robot)
-        if np.linalg.norm(e[3:]) > 2.8:
-            continue
-        e_mink = theirs.compute_error(configuration)
-        J_mink = theirs.compute_jacobian(configuration)
-        D = central_difference(lambda x, R=T_target.rotation: _mink_map(x, R), e, 1e-7)
-        worst_e = max(worst_e, np.abs(_mink_map(e, T_target.rotation) - e_mink).max())
-        worst_J = max(worst_J, np.abs(D @ J - J_mink).max())
+    worst_e, worst_J = worst_mink_mismatch(FrameTask(robot, "left_hand_tip"), theirs, robot, _random_target, _mink_map,
+                                           np.random.default_rng(2))
     assert worst_e < 1e-10
     assert worst_J < 1e-6
 

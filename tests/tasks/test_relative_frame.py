@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import mink
-import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from tests.conftest import central_difference, random_q
-from tests.tasks.helpers import descend, fd_jacobian_error
+from tests.conftest import random_q
+from tests.tasks.helpers import descend, fd_jacobian_error, worst_mink_mismatch
 from wbc.analysis.relative import relative_jacobian
 from wbc.errors import InputError
 from wbc.tasks.relative_frame import RelativeFrameTask
@@ -45,25 +44,9 @@ def _mink_map(e: np.ndarray, R_target: np.ndarray) -> np.ndarray:
 
 
 def test_matches_mink_up_to_documented_mapping(robot):
-    rng = np.random.default_rng(31)
-    configuration = mink.Configuration(mujoco.MjModel.from_xml_path(str(robot.description.mjcf_path)))
-    ours = RelativeFrameTask(robot)
     theirs = mink.RelativeFrameTask("right_hand_tip", "site", "left_hand_tip", "site", 1.0, 1.0)
-    worst_e = worst_J = 0.0
-    for _ in range(10):
-        T_target = _random_target(robot, rng)
-        ours.set_target(T_target)
-        theirs.set_target(mink.SE3.from_rotation_and_translation(
-            mink.SO3.from_matrix(T_target.rotation), T_target.translation))
-        q = random_q(robot, rng)
-        robot.update(q)
-        configuration.update(q)
-        e, J = ours.compute_error_and_jacobian(robot)
-        if np.linalg.norm(e[3:]) > 2.8:
-            continue
-        D = central_difference(lambda x, R=T_target.rotation: _mink_map(x, R), e, 1e-7)
-        worst_e = max(worst_e, np.abs(_mink_map(e, T_target.rotation) - theirs.compute_error(configuration)).max())
-        worst_J = max(worst_J, np.abs(D @ J - theirs.compute_jacobian(configuration)).max())
+    worst_e, worst_J = worst_mink_mismatch(RelativeFrameTask(robot), theirs, robot, _random_target, _mink_map,
+                                           np.random.default_rng(31))
     assert worst_e < 1e-10
     assert worst_J < 1e-6
 
