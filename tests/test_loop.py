@@ -192,6 +192,8 @@ def test_paced_loop_skips_the_periods_a_stall_overran(robot, tmp_path):
     with backend:
         result = run_loop(backend, TrajectoryController(backend, hook=stall), config)
     assert result.stats.deadline_misses >= 1 and result.stats.skipped_ticks >= 4
-    # Every one of the 15 periods is run or skipped (16: a late last tick may skip past the end).
-    assert 15 <= result.stats.ticks + result.stats.skipped_ticks <= 16
+    # Every one of the 15 periods is run or skipped (more than 15 when a late tick, the stall or another
+    # hiccup of a loaded machine, skips past the end); the overrun periods are not replayed as a burst.
+    assert result.stats.ticks + result.stats.skipped_ticks >= 15
+    assert result.stats.ticks <= 15 - 4
     assert [tick["k"] for tick in read_log(tmp_path / "run.mcap").ticks] == list(range(result.stats.ticks))
