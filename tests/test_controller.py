@@ -141,11 +141,11 @@ def test_obstacle_distance_stays_above_stop_distance(robot, table_scene, seed):
     _push_through_table(robot, table_scene, seed)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known limit: the table row and the hand's self-collision rows (own upper arm, torso) conflict, the QP is "
-    "infeasible for ~50 ticks and the soft-rows fallback lets left_hand|torso dip to 18.5 mm against the 20 mm "
-    "stop distance (seed 430 of a random search; 0 of 60 other seeds fail)"))
-def test_conflicting_dampers_can_dip_below_the_stop_distance(robot, table_scene):
+def test_self_collision_pair_with_little_braking_authority_holds_the_stop_distance(robot, table_scene):
+    """Seed 430: the torso nears the table while the left hand folds towards its own upper arm, a pair the whole
+    acceleration box brakes at only ~0.4 m/s². The rows count on what the box delivers along ∂d/∂q and the brake
+    cap meets the damper at d_i, so the closest pair stays ~24 mm apart (18.5 mm, below the 20 mm stop distance,
+    when every row assumed 0.5 m/s² and the cap stepped down by ~30 % at d_i)."""
     _push_through_table(robot, table_scene, 430)
 
 

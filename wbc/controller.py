@@ -85,7 +85,8 @@ class JointLimitConfig:
 @dataclass
 class ObstacleConfig:
     """``ObstacleConstraint`` parameters (method.md 10): d_i, d_s, lag margin in m, gain ξ in m/s, braking
-    deceleration (m/s²) and jerk (m/s³) of an approach, the fastest approach speed (m/s)."""
+    deceleration (m/s²) and jerk (m/s³) of an approach, the share of the acceleration box's deceleration along
+    ∂d/∂q a row counts on (``capacity_share``), the fastest approach speed (m/s)."""
 
     influence_distance: float = 0.10
     stop_distance: float = 0.02
@@ -93,6 +94,7 @@ class ObstacleConfig:
     lag_margin: float = 0.015
     deceleration: float = 0.5
     jerk: float = 5.0
+    capacity_share: float = 0.5
     max_approach_speed: float = 1.5
     self_collision: bool = True
     weighting: bool = True
@@ -219,7 +221,8 @@ def standard_constraints(robot: RobotModel, config: ControllerConfig | None = No
         ob = config.obstacles
         out.append(ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain, ob.self_collision,
                                       ob.weighting, deceleration=ob.deceleration, jerk=ob.jerk,
-                                      max_approach_speed=ob.max_approach_speed, lag_margin=ob.lag_margin))
+                                      max_approach_speed=ob.max_approach_speed, lag_margin=ob.lag_margin,
+                                      capacity_share=ob.capacity_share))
     return out
 
 

@@ -12,13 +12,21 @@ metres, unlike mink's ``gain·(d − d_min)/dt`` row that mixes units). Below d_
 at the same rate.
 
 The jerk-limited command lags the QP, so the allowed approach is also capped by a brakeable speed: the
-approach left after the step must stop within d − d_s at deceleration ``deceleration`` (m/s²) reached at
-jerk ``jerk`` (m/s³), the same bound as the joint limits' (``JointLimitConstraint``). Without it a hand
-entering d_i fast asks for a stop the smoother cannot deliver, and the command overshoots d_s. The QP
-aims at d_s + ``lag_margin``: measured on the cup-pick table with 2 m/s hand targets, the jerk-limited
-command dips up to ~1 cm below the QP's own stop distance, so the margin keeps the command itself at d_s.
-The damper's ξ is capped at √(a·(d_i − d_s − lag_margin)), so following it never asks more than the braking
-deceleration a. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
+approach left after the step must stop within d − d_stop at deceleration a_b reached at jerk ``jerk`` (m/s³),
+the same bound as the joint limits' (``JointLimitConstraint``). Without it a hand entering d_i fast asks for
+a stop the smoother cannot deliver, and the command overshoots d_s. The QP aims at d_stop = d_s + ``lag_margin``:
+measured on the cup-pick table with 2 m/s hand targets, the jerk-limited command dips up to ~1 cm below the
+QP's own stop distance, so the margin keeps the command itself at d_s.
+
+Each row counts on the deceleration a = min(``deceleration``, ``capacity_share``·Σ|∂d/∂q_i|·a_max,i) (m/s²):
+what the acceleration box can change ḋ by, shared with the tasks, the other rows and the smoother's lag. A
+pair moved by few joints or short levers (a hand and its own upper arm: ~0.4 m/s² from the whole box) cannot
+brake at ``deceleration``, and a cap assuming it let the approach outrun the rows (the QP infeasible for ~50
+ticks, the soft-rows fallback past d_s). The damper's ξ is capped at √(a·(d_i − d_stop)), so following it
+never asks more than a, and the brake uses a_b = ξ²/(2(d_i − d_stop)) ≤ a/2, so that the brakeable speed meets
+ξ at d_i: with the brake at a the cap fell by ~30 % where the damper takes over, a step that neither the box
+nor the jerk-limited command can follow, and a pair entering d_i at the brakeable speed left the QP
+infeasible. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| when joint i last moved so as to raise the
 potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric by the controller.
@@ -42,6 +50,9 @@ class ObstacleConstraint(Constraint):
         scene: the collision scene (robot geoms, obstacles, self-collision pairs); its cutoff must reach
             ``influence_distance``.
         influence_distance: d_i, m. stop_distance: d_s, m (0 < d_s < d_i). gain: ξ, m/s.
+        deceleration: the largest braking deceleration of an approach, m/s²; jerk: its jerk, m/s³.
+        capacity_share: the share (0, 1] of the acceleration box's Σ|∂d/∂q_i|·a_max,i a row counts on.
+        max_approach_speed: m/s, rows outside d_i are kept only below it. lag_margin: m, added to d_s.
         self_collision: include the scene's self-collision pairs.
         weighting: contribute the obstacle metric; ``penalty`` holds ρ, α, β, d_min of method.md 5.
     """
@@ -49,7 +60,8 @@ class ObstacleConstraint(Constraint):
     def __init__(self, scene: Scene, influence_distance: float = 0.10, stop_distance: float = 0.02,
                  gain: float = 0.5, self_collision: bool = True, weighting: bool = True,
                  penalty: PenaltyParameters | None = None, deceleration: float = 0.5, jerk: float = 5.0,
-                 max_approach_speed: float = 1.5, lag_margin: float = 0.015, name: str | None = None) -> None:
+                 max_approach_speed: float = 1.5, lag_margin: float = 0.015, capacity_share: float = 0.5,
+                 name: str | None = None) -> None:
         super().__init__(name)
         if not (np.isfinite(stop_distance) and 0 <= stop_distance < influence_distance):
             raise ConfigError(f"{self.name}: need 0 <= stop_distance ({stop_distance!r}) < influence_distance "
@@ -68,6 +80,9 @@ class ObstacleConstraint(Constraint):
             raise ConfigError(f"{self.name}.lag_margin = {lag_margin!r}: expected a number in "
                               f"[0, influence_distance − stop_distance)")
         self.lag_margin = float(lag_margin)
+        if not (np.isfinite(capacity_share) and 0 < capacity_share <= 1):
+            raise ConfigError(f"{self.name}.capacity_share = {capacity_share!r}: expected a number in (0, 1]")
+        self.capacity_share = float(capacity_share)
         self.scene = scene
         self.d_i, self.d_s, self.gain = float(influence_distance), float(stop_distance), float(gain)
         self.weighting = weighting
@@ -79,6 +94,7 @@ class ObstacleConstraint(Constraint):
         self._every_pair = bool(self._selected.all())
         self.reset()
         self._v_max = scene.robot.limits.velocity
+        self._a_max = scene.robot.limits.acceleration
         self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)  # gathered by index
         self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
         self._h = np.zeros(max(self.pairs.size, 1))
@@ -102,14 +118,10 @@ class ObstacleConstraint(Constraint):
         return query.active[mine], query.active_distance[mine], query.active_jacobian[mine]
 
     def _set_dt(self, dt: float) -> None:
-        a, j = self.deceleration, self.jerk
-        d_stop = self.d_s + self.lag_margin
-        self._B = 1.0 + a / (2.0 * j * dt)
-        self._c = 2.0 / (a * dt * dt)
-        # Following the damper asks a deceleration up to ξ²/(d_i − d_stop) on entry: cap ξ so that it stays
-        # within the braking deceleration, or a fast joint entering d_i makes the QP infeasible.
-        gain = min(self.gain, float(np.sqrt(a * (self.d_i - d_stop))))
-        self._k = gain * dt / (self.d_i - d_stop)
+        self._gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
+        self._a_dt2 = self._a_max * (self.capacity_share * dt * dt)  # the share of each joint's box, per tick²
+        self._a_top = self.deceleration * dt * dt
+        self._jerk_term = 1.0 / (self.jerk * dt**3)  # a_b/(2 j dt³) = (a_b/2)·_jerk_term
         self._v_dt = self._v_max * dt
         self._dt = dt
 
@@ -119,12 +131,28 @@ class ObstacleConstraint(Constraint):
             return None
         if dt != self._dt:
             self._set_dt(dt)
-        d_stop, B, c = self.d_s + self.lag_margin, self._B, self._c
-        # Brakeable approach step u: u²/(2 a dt²) + (1 + a/(2 j dt))·u = gap (positive root; 0 for gap ≤ 0).
+        d_stop, gap_i = self.d_s + self.lag_margin, self._gap_i
+        # a: the deceleration this row may count on, m per tick² (module docstring).
+        speed = np.abs(jac)
+        a = speed @ self._a_dt2
+        # (floored above 0 so the brake root stays finite; a pair no joint moves gets no row: h ≥ fastest = 0)
+        np.minimum(a, self._a_top, out=a)  # (np.clip costs several ufunc calls on short arrays)
+        np.maximum(a, 1e-12, out=a)
+        # ξ·dt = min(gain·dt, √(a·(d_i − d_stop))): following the damper asks ξ²/(d_i − d_stop) ≤ a on entry.
+        a *= gap_i
+        xi = np.sqrt(a, out=a)
+        np.minimum(xi, self.gain * dt, out=xi)
         g = np.subtract(dist, d_stop)
-        damper = np.multiply(g, self._k)  # the damper's bound k·(d − d_stop), used inside d_i
+        damper = np.multiply(g, xi)
+        damper /= gap_i  # ξ·dt·(d − d_stop)/(d_i − d_stop), used inside d_i
+        # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
+        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick² (positive root; 0 for gap ≤ 0).
+        half = np.multiply(xi, xi, out=xi)  # a_b/2 after the scaling below
+        half *= 0.25 / gap_i
         np.maximum(g, 0.0, out=g)
-        root = np.multiply(g, c)
+        B = np.multiply(half, self._jerk_term)
+        B += 1.0
+        root = np.divide(g, half)
         root += B * B
         np.sqrt(root, out=root)
         root += B
@@ -136,7 +164,7 @@ class ObstacleConstraint(Constraint):
         # kept only below the max approach step as well.
         inside = dist < self.d_i
         h = np.minimum(brake, damper, out=brake, where=inside)
-        fastest = np.abs(jac) @ self._v_dt
+        fastest = speed @ self._v_dt
         keep = ((h < fastest) & (inside | (h < self.max_approach_speed * dt))).nonzero()[0]
         m = keep.size
         if m == 0:
