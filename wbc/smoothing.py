@@ -64,9 +64,11 @@ class Smoother:
         self._offline = Ruckig(self.n)
         # Constants of the stopping-excursion bound of ``_surely_inside``.
         self._inv_2j = 0.5 / self.j_max
-        self._inv_j = 1.0 / self.j_max
-        self._inv_a = 1.0 / self.a_max
-        self._ramp = self.a_max / self.j_max
+        self._reach_a = 1.5 / self.j_max
+        self._reach_v = 1.5 / self.a_max
+        self._reach_0 = 1.5 * self.a_max / self.j_max
+        self._scratch = tuple(np.empty(self.n) for _ in range(5))
+        self._inside = np.empty(self.n, dtype=bool)
         self.position = np.zeros(self.n)
         self.velocity = np.zeros(self.n)
         self.acceleration = np.zeros(self.n)
@@ -125,10 +127,21 @@ class Smoother:
         jerk-limited ramp of a to zero), and the stop lasts at most |a|/j + v_peak/a_max + a_max/j (a ramp
         to zero, then a braking ramp-hold-ramp, the time-optimal stop being no longer than that feasible one),
         so the excursion is at most v_peak times that time, here with a factor 1.5 to spare rounding."""
-        a = np.abs(self.acceleration)
-        peak = np.abs(self.velocity) + a * a * self._inv_2j
-        reach = 1.5 * peak * (a * self._inv_j + peak * self._inv_a + self._ramp)
-        return bool((self.position - reach > lower).all() and (self.position + reach < upper).all())
+        # Every operation writes a reused buffer (no temporaries): this test runs every tick.
+        a, peak, reach, room, other = self._scratch
+        np.abs(self.acceleration, out=a)
+        np.multiply(a, a, out=peak)
+        peak *= self._inv_2j
+        peak += np.abs(self.velocity, out=reach)
+        # reach = v_peak · (1.5|a|/j + 1.5 v_peak/a_max + 1.5 a_max/j): the 1.5 folded into the constants
+        np.multiply(a, self._reach_a, out=reach)
+        reach += self._reach_0
+        reach += np.multiply(peak, self._reach_v, out=a)
+        reach *= peak
+        # Both sides at once (one comparison, one reduction): reach below the room to the nearer limit.
+        np.subtract(self.position, lower, out=room)
+        np.minimum(room, np.subtract(upper, self.position, out=other), out=room)
+        return bool(np.less(reach, room, out=self._inside).all())
 
     def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""
