@@ -98,15 +98,18 @@ def test_box_distance_is_analytic(robot):
     assert checked >= 10
 
 
+# One obstacle of each shape, so that every collider pairing of the robot's geoms is exercised.
+EVERY_SHAPE = [
+    Obstacle("table", "box", np.array([0.7, 0.0, 0.78]), np.array([0.3, 0.6, 0.02])),
+    Obstacle("ball", "sphere", np.array([0.45, 0.25, 1.05]), np.array([0.08])),
+    Obstacle("post", "cylinder", np.array([0.5, -0.3, 1.0]), np.array([0.05, 0.2]),
+             np.array([np.cos(0.3), np.sin(0.3), 0.0, 0.0])),
+    Obstacle("bar", "capsule", np.array([0.3, 0.0, 1.3]), np.array([0.04, 0.1])),
+]
+
+
 def test_distance_jacobians_match_finite_differences(robot):
-    obstacles = [
-        Obstacle("table", "box", np.array([0.7, 0.0, 0.78]), np.array([0.3, 0.6, 0.02])),
-        Obstacle("ball", "sphere", np.array([0.45, 0.25, 1.05]), np.array([0.08])),
-        Obstacle("post", "cylinder", np.array([0.5, -0.3, 1.0]), np.array([0.05, 0.2]),
-                 np.array([np.cos(0.3), np.sin(0.3), 0.0, 0.0])),
-        Obstacle("bar", "capsule", np.array([0.3, 0.0, 1.3]), np.array([0.04, 0.1])),
-    ]
-    scene = Scene(robot, obstacles)
+    scene = Scene(robot, EVERY_SHAPE)
     rng = np.random.default_rng(5)
     h = 1e-5
     checked_self = checked_obstacle = 0
@@ -218,35 +221,42 @@ def test_malformed_obstacle_files(tmp_path):
     np.testing.assert_allclose(ball.quat, [1, 0, 0, 0])
 
 
-def test_skipped_pairs_are_truly_outside_the_cutoff(robot):
-    """Temporal coherence is sound: along random walks (small steps and jumps), every pair the scene did not
-    look at is ≥ the cutoff by a fresh exact query, and the active set and distances are the exact ones."""
-    scene = Scene(robot, load_obstacles(TABLE))
-    m, d, fromto = scene.model, scene.data, np.zeros(6)
+def test_query_equals_mj_geom_distance_on_every_pair(robot):
+    """The one-call mj_collision query is exact: along random walks (small steps and jumps, with penetration)
+    among obstacles of every shape, the active set is the pairs whose own mj_geomDistance is below the cutoff,
+    and distances, witness points and normals (oriented from geom a to geom b) are that call's."""
+    scene = Scene(robot, EVERY_SHAPE)
+    m, fromto = scene.model, np.zeros(6)
+    d = mujoco.MjData(m)
     rng = np.random.default_rng(11)
     q = robot.q_home.copy()
-    skipped, original, looked_at = 0, mujoco.mj_geomDistance, []
-
-    def spy(*args):
-        looked_at.append((args[2], args[3]))
-        return original(*args)
-
-    for step in range(600):
+    penetrating = 0
+    for step in range(300):
         scale = 0.3 if step % 50 == 0 else rng.choice([1e-3, 1e-2, 5e-2])
         q = np.clip(q + scale * rng.standard_normal(q.size), robot.limits.q_min, robot.limits.q_max)
         q[:3] = np.clip(q[:3], -0.3, 0.3)
-        looked_at.clear()
-        mujoco.mj_geomDistance = spy
-        try:
-            query = scene.query(q)
-        finally:
-            mujoco.mj_geomDistance = original
-        exact = np.array([original(m, d, int(a), int(b), 10.0, fromto)
-                          for a, b in zip(scene._geom_a, scene._geom_b, strict=True)])
-        looked = {k for k, (a, b) in enumerate(zip(scene._geom_a, scene._geom_b, strict=True)) if (a, b) in looked_at}
-        for k in set(range(len(scene.pairs))) - looked:
-            skipped += 1
-            assert exact[k] >= scene.cutoff, (step, scene.pairs[k], exact[k])
-        np.testing.assert_array_equal(query.active, np.flatnonzero(exact < scene.cutoff))
-        np.testing.assert_allclose(query.active_distance, exact[query.active], atol=1e-9)
-    assert skipped > 0  # the test exercised the skip
+        query = scene.query(q)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        exact, points = [], []
+        for a, b in zip(scene._geom_a, scene._geom_b, strict=True):
+            exact.append(mujoco.mj_geomDistance(m, d, int(a), int(b), scene.cutoff, fromto))
+            points.append(fromto.copy())
+        exact, points = np.array(exact), np.array(points)
+        np.testing.assert_array_equal(np.sort(query.active), np.flatnonzero(exact < scene.cutoff))
+        # Closed-form colliders agree to round-off. The cylinder's convex collider is iterative: its penetration
+        # depth (EPA) differs by up to ~2e-4 m between the two entry points, separated distances by < 1e-9.
+        k = query.active
+        gjk = np.array(["post" in scene.pairs[i] for i in k], dtype=bool)
+        deep = gjk & (exact[k] < 0)
+        tol = np.where(deep, 5e-4, np.where(gjk, 1e-9, 1e-12))
+        assert np.all(np.abs(query.active_distance - exact[k]) <= tol), (step, np.abs(query.active_distance - exact[k]))
+        exact_pts = points[k]
+        np.testing.assert_allclose(query.active_points[~deep], exact_pts[~deep], atol=1e-9)
+        e = exact_pts[:, 3:] - exact_pts[:, :3]
+        far = (np.abs(exact[k]) > 1e-6) & ~deep
+        np.testing.assert_allclose(query.active_normal[far], (e / exact[k, None])[far], atol=1e-7)
+        # deep cylinder contacts: the same normal direction up to EPA's accuracy
+        assert np.all(np.sum(query.active_normal[deep] * (e / exact[k, None])[deep], axis=1) > 0.99)
+        penetrating += int((query.active_distance < 0).sum())
+    assert penetrating > 0  # the walk exercised penetrating pairs too

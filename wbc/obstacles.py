@@ -13,11 +13,10 @@ Obstacle file (JSON or TOML, chosen by the suffix ``.json`` / ``.toml``): a list
 (JSON: ``{"obstacles": [{"name": ..., ...}]}``.) Obstacles are static world geoms added with ``mujoco.MjSpec``
 after the robot, so the robot stays the first body and qpos keeps the Pinocchio order.
 
-``Scene.query(q)`` runs one ``mj_kinematics`` and one ``mj_geomDistance`` per pair that temporal coherence
-cannot rule out within ``cutoff`` (a sound lower bound: the pair's exact distance at its last look minus
-how far any point of its geoms can have moved since, Σ_j |Δq_j|·L_j; see ``Scene.query_current``); for
-each pair it returns the signed distance (negative when penetrating), the world witness points, the unit
-normal and the distance Jacobian ∂d/∂q (1×nv)
+``Scene.query(q)`` runs one ``mj_kinematics`` and one ``mj_collision`` over the scene's pairs declared as
+MuJoCo ``<pair>`` elements with margin = ``cutoff`` (MuJoCo's own broadphase and colliders, in C); for
+each pair within the cutoff it returns the signed distance (negative when penetrating), the world witness
+points, the unit normal and the distance Jacobian ∂d/∂q (1×nv)
 = ((p_a − p_b)/d)ᵀ (J_a − J_b), J_a, J_b the 3×nv point Jacobians of the witness points on their bodies
 (J_b = 0 for an obstacle), from the robot model's WORLD joint Jacobians; the result keeps compact rows for
 the pairs within the cutoff (``DistanceQuery``).
@@ -31,7 +30,6 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from itertools import compress
 from pathlib import Path
 from typing import Any
 
@@ -165,21 +163,34 @@ def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:
 class DistanceQuery:
     """Result of ``Scene.query`` for P = len(``Scene.pairs``) pairs, nv joints.
 
-    active (K,): ascending indices of the pairs within the cutoff. Compact rows, row r for pair active[r]:
-    active_distance (K,) signed distance in metres (negative when penetrating); active_points (K, 6) world
-    witness points p_a on geom a (robot, columns 0:3) and p_b on geom b (obstacle or other robot link, 3:6);
-    active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving b away from a increases d;
-    active_jacobian (K, nv) ∂d/∂q = −normalᵀ(J_a − J_b). ``distance`` (P,), ``witness_a``, ``witness_b``,
-    ``normal`` (P, 3) and ``jacobian`` (P, nv) are the same per pair, built on first access: +inf and zeros
+    active (K,): indices of the pairs within the cutoff, each once, in MuJoCo's pair order. Compact rows, row
+    r for pair active[r]: active_distance (K,) signed distance in metres (negative when penetrating);
+    active_points (K, 6) world witness points p_a on geom a (robot, columns 0:3) and p_b on geom b (obstacle
+    or other robot link, 3:6); active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving b away
+    from a increases d; active_jacobian (K, nv) ∂d/∂q = −normalᵀ(J_a − J_b). ``distance`` (P,),
+    ``witness_a``, ``witness_b``, ``normal`` (P, 3) and ``jacobian`` (P, nv) are the same per pair, built on
+    first access: +inf and zeros
     outside the cutoff. Fresh arrays each query, so a result can be kept across ticks.
     """
 
     active: np.ndarray
     active_distance: np.ndarray
-    active_points: np.ndarray
-    active_normal: np.ndarray
     active_jacobian: np.ndarray
     n_pairs: int
+    # behind the points and normals, built on first access: the contacts' midpoints (K, 3), their normals
+    # (K, 3) and the signs (K,) that orient them from geom a to geom b
+    _mid: np.ndarray = field(repr=False)
+    _normal: np.ndarray = field(repr=False)
+    _sign: np.ndarray = field(repr=False)
+
+    @cached_property
+    def active_normal(self) -> np.ndarray:
+        return self._normal * self._sign[:, None]
+
+    @cached_property
+    def active_points(self) -> np.ndarray:
+        half = self.active_normal * (0.5 * self.active_distance[:, None])  # p_a = mid − ½d·n, p_b = mid + ½d·n
+        return np.hstack((self._mid - half, self._mid + half))
 
     def _full(self, rows: np.ndarray, fill: float = 0.0) -> np.ndarray:
         out = np.full((self.n_pairs, *rows.shape[1:]), fill)
@@ -238,7 +249,6 @@ class Scene:
             geom.contype, geom.conaffinity = OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY
             geom.rgba = [0.8, 0.5, 0.3, 0.6]
         self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
         m = self.model
         robot_geoms = [m.geom(i).name for i in range(m.ngeom) if m.geom_bodyid[i] > 0]
         pairs = [(a, ob.name) for a in robot_geoms for ob in self.obstacles]
@@ -248,6 +258,27 @@ class Scene:
         self.pairs: tuple[tuple[str, str], ...] = tuple(pairs + self_pairs)
         self._geom_a = np.array([m.geom(a).id for a, _ in self.pairs], dtype=int)
         self._geom_b = np.array([m.geom(b).id for _, b in self.pairs], dtype=int)
+        # The query's own model: the same geoms (same ids), every pair declared as a MuJoCo <pair> with margin
+        # = cutoff and every other contact filtered out, so one mj_collision runs the broadphase and the
+        # narrowphase of exactly these pairs in C and reports each one closer than the cutoff as contacts.
+        # A pair's colliders are the ones mj_geomDistance calls with distmax = cutoff, so the distances are the
+        # same (tested); ``model`` keeps the MJCF's contact bits for simulation and for other libraries.
+        for geom in spec.geoms:
+            geom.contype = geom.conaffinity = 0
+        for a, b in self.pairs:
+            pair = spec.add_pair()
+            pair.geomname1, pair.geomname2, pair.margin = a, b, self.cutoff
+        self._collision_model = spec.compile()
+        self._collision_data = mujoco.MjData(self._collision_model)
+        # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
+        # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
+        # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
+        P = len(self.pairs)
+        self._code_of = np.full((m.ngeom, m.ngeom), 2 * P, dtype=int)
+        self._code_of[self._geom_a, self._geom_b] = np.arange(P)
+        self._code_of[self._geom_b, self._geom_a] = np.arange(P, 2 * P)
+        self._code_pair = np.tile(np.arange(P), 2)
+        self._code_sign = np.repeat([1.0, -1.0], P)  # n · sign = the normal from geom a to geom b
         # Witness-point Jacobians come from Pinocchio's WORLD joint Jacobian data.J (filled by robot.update):
         # a point p on body B moves with J_p = (J_v − [p]× J_ω) restricted to the joints supporting B.
         # Row len(bodies) of the support mask is the world (no joint moves it).
@@ -260,132 +291,61 @@ class Scene:
         slot = {b: i for i, b in enumerate(bodies)} | {0: len(bodies)}
         slot_a = [slot[int(m.geom_bodyid[g])] for g in self._geom_a]
         slot_b = [slot[int(m.geom_bodyid[g])] for g in self._geom_b]
-        # Both witness points lie on one line along the normal, so both carry the same 6-vector row
-        # [u, −(u × p)] and the pair's Jacobian is that row times J masked by support_a − support_b.
-        self._support_diff = self._support[slot_a] - self._support[slot_b]
-        P = len(self.pairs)
-        self._fromto = np.zeros((P, 6))
-        # Temporal coherence (skipping far pairs without a call): a point of geom g moves by at most
-        # Σ_j |Δq_j|·L_gj when q changes by Δq, with L_gj = 1 for a slide joint and, for a hinge, a
-        # configuration-independent bound of the distance from the joint's anchor to any point of g (the chain
-        # of rigid offsets down to the geom plus its bounding radius). A joint supporting both geoms of a pair
-        # moves them rigidly together and leaves their distance unchanged, so it is left out of the pair's
-        # bound: d(q) ≥ d_ref − Σ_j |q_j − q_ref,j|·(L_aj + L_bj) over the joints supporting one geom only.
-        reach = np.array([_motion_bound(m, g) for g in range(m.ngeom)])
-        moves = reach > 0.0
-        only_one = moves[self._geom_a] != moves[self._geom_b]
-        self._lipschitz = np.where(only_one, reach[self._geom_a] + reach[self._geom_b], 0.0)
-        # |q − q_ref| ≤ the path length S (nq,) travelled since q_ref over the queried configurations, so with
-        # S accumulated over every query, d(q) ≥ d_ref − L_k·(S − S_ref) = _level[k] − L_k·S: one matvec per
-        # query. _level[k] = d_ref + L_k·S_ref is set at each exact look; −inf forces a look at the first query.
-        self._level = np.full(P, -np.inf)
-        self._path = np.zeros(m.nq)
-        self._q_last = np.zeros(m.nq)
-        self._step = np.zeros(m.nq)
-        self._calls = [(int(a), int(b), self._fromto[k]) for k, (a, b) in enumerate(zip(self._geom_a, self._geom_b,
-                                                                                       strict=True))]
+        # Both witness points lie on one line along the normal, so both carry the same row of J and the
+        # pair's Jacobian is that row masked by −(support_1 − support_2) in the contact's order: by code.
+        b_minus_a = self._support[slot_b] - self._support[slot_a]
+        self._code_support = np.concatenate((b_minus_a, -b_minus_a))
 
     def query(self, q: np.ndarray) -> DistanceQuery:
         """Distances, witness points, normals and distance Jacobians of the pairs within the cutoff at q (nq,).
 
-        Updates the robot model to q (a no-op if it is already there) and runs one mj_kinematics.
+        Updates the robot model to q (a no-op if it is already there), then runs ``query_current``.
         """
         self.robot.update(q)
         return self.query_current()
 
     def query_current(self) -> DistanceQuery:
-        """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller.
-
-        Every reported distance is an exact ``mj_geomDistance`` at this q; only the decision to skip a pair
-        (report it outside the cutoff without a call) uses the coherence bound, which is sound for any
-        sequence of queried configurations.
-        """
-        m, d, cutoff, q = self.model, self.data, self.cutoff, self.robot.q
-        d.qpos[:] = q
+        """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller:
+        one ``mj_kinematics`` and one ``mj_collision`` on the scene's pair model (see ``__init__``)."""
+        m, d = self._collision_model, self._collision_data
+        d.qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
-        step = np.subtract(q, self._q_last, out=self._step)
-        np.abs(step, out=step)
-        self._path += step
-        self._q_last[:] = q
-        moved = self._lipschitz @ self._path
-        # Only pairs whose lower bound from their last exact look has fallen below the cutoff are looked at
-        # again; written as "not ≥" so that an unbounded joint (inf · 0 = nan) always forces a look.
-        look = ~(np.subtract(self._level, moved) >= cutoff + _SLACK)
-        looked = look.nonzero()[0]  # flatnonzero's wrapper costs as much again
-        # The distance is asked up to cutoff + _HORIZON so that a pair outside the cutoff keeps a bound that
-        # lets it be skipped for the next ticks (distmax does not change the work of a call). Each call writes
-        # its witness points into the pair's row of _fromto; the loop does nothing else, as every
-        # per-iteration Python operation costs about as much as a call.
-        distance, horizon = mujoco.mj_geomDistance, cutoff + _HORIZON
-        r = np.array([distance(m, d, ga, gb, horizon, row) for ga, gb, row in compress(self._calls, look.tolist())])
-        self._level[looked] = r + moved[looked]  # r exact below the horizon; r = horizon means d ≥ horizon
-        within = r < cutoff
-        idx = looked[within]
-        dist = r[within]
-        K = idx.size
-        if K == 0:
-            return DistanceQuery(idx, dist, np.zeros((0, 6)), np.zeros((0, 3)), np.zeros((0, self.robot.nv)),
-                                 len(self.pairs))
-        ft = self._fromto[idx]
-        # w = [e, p_b × p_a] / d = [u, −(u × p_a)] with e = p_a − p_b, u = e/d: the gradient direction for
-        # either sign of d (MuJoCo's segment runs from geom a to geom b, |e| = |d|). Computed as w.T (6, K)
-        # from the points' columns pts = ft.T: every operand is then a contiguous block of rows, several times
-        # cheaper per numpy call than the strided column slices of (K, 6).
-        pts = ft.T.copy()
-        w = np.empty((6, K))
-        np.subtract(pts[:3], pts[3:], out=w[:3])
-        g = np.multiply(pts[_CROSS_B], pts[_CROSS_A])
-        np.subtract(g[:3], g[3:], out=w[3:])
-        if dist.min() > 1e-9:  # the common case, one scalar test: no pair touches or penetrates
-            w /= dist
+        mujoco.mj_collision(m, d)
+        n_pairs = len(self.pairs)
+        if d.ncon == 0:
+            return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)), n_pairs,
+                                 np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        contact = d.contact
+        geom = contact.geom
+        code = self._code_of[geom[:, 0], geom[:, 1]]
+        # mj_collision runs each pair once, so a pair's contacts are consecutive; a collider may report several
+        # (box faces): keep the nearest of each.
+        if np.count_nonzero(code[1:] == code[:-1]):
+            order = np.lexsort((contact.dist, code))
+            first = np.ones(order.size, dtype=bool)
+            np.not_equal(code[order[1:]], code[order[:-1]], out=first[1:])
+            select = order[first]
+            code = code[select]
         else:
-            touching = np.abs(dist) <= 1e-9
-            if touching.any():
-                # The geoms just touch: use the direction between the centres, through the contact point.
-                c = d.geom_xpos[self._geom_a[idx]] - d.geom_xpos[self._geom_b[idx]]
-                c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
-                p_a = ft[:, :3]
-                cross = c[:, _NEXT] * p_a[:, _PREV] - c[:, _PREV] * p_a[:, _NEXT]
-                w[:, touching] = np.hstack([c, -cross])[touching].T
-                w[:, ~touching] /= dist[~touching]
-            else:
-                w /= dist
-        # ∂d/∂q = uᵀ(J_a − J_b) with J_p = (J_v − [p]× J_ω)·support(body), from Pinocchio's WORLD data.J.
-        jacobian = w.T @ self.robot.data.J
-        jacobian *= self._support_diff[idx]
-        return DistanceQuery(idx, dist, ft, np.negative(w[:3].T), jacobian, len(self.pairs))
+            select = slice(None)
+        K = code.size
+        # Z = [n, p ⊗ n] (K, 4, 3) with p the contact midpoint, and M = [J_v; E J_ω] (12, nv) with
+        # (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: then −(Z M)·support = −nᵀ(J_1 − J_2), J_x = J_v − [p]× J_ω,
+        # is the distance Jacobian, in two products.
+        Z = np.empty((K, 4, 3))
+        normal = Z[:, 0]
+        normal[...] = contact.frame[select, :3]
+        mid = np.array(contact.pos[select])  # a copy: the query's arrays outlive the next mj_collision
+        np.multiply(mid[:, :, None], normal[:, None, :], out=Z[:, 1:])
+        J = self.robot.data.J
+        M = np.concatenate((J[:3], np.dot(_LEVI_CIVITA, J[3:])))
+        jacobian = np.dot(Z.reshape(K, 12), M)
+        jacobian *= self._code_support[code]
+        return DistanceQuery(self._code_pair[code], contact.dist[select], jacobian, n_pairs, mid, normal,
+                             self._code_sign[code])
 
 
-# Tolerance of the skip test, m: well above mj_geomDistance's round-off, far below any margin.
-_SLACK = 1e-6
-# How far beyond the cutoff an exact query measures, m (see Scene.query_current).
-_HORIZON = 0.2
-
-
-def _motion_bound(m: mujoco.MjModel, geom: int) -> np.ndarray:
-    """L (nq,): how far any point of ``geom`` can move per unit change of each qpos coordinate (m per rad
-    for a hinge, 1 for a slide; 0 for the joints not supporting it). Inf for joint types without a bound."""
-    out = np.zeros(m.nq)
-    body = int(m.geom_bodyid[geom])
-    reach = float(np.linalg.norm(m.geom_pos[geom]) + m.geom_rbound[geom])  # from the body origin
-    while body > 0:
-        for j in range(m.body_jntadr[body], m.body_jntadr[body] + m.body_jntnum[body]):
-            kind, adr = m.jnt_type[j], m.jnt_qposadr[j]
-            if kind == mujoco.mjtJoint.mjJNT_HINGE:
-                out[adr] = reach + float(np.linalg.norm(m.jnt_pos[j]))
-            elif kind == mujoco.mjtJoint.mjJNT_SLIDE:
-                out[adr] = 1.0
-            else:  # free or ball joint: quaternion coordinates, no per-coordinate bound here
-                out[adr:adr + (7 if kind == mujoco.mjtJoint.mjJNT_FREE else 4)] = np.inf
-        reach += float(np.linalg.norm(m.body_pos[body]))
-        body = int(m.body_parentid[body])
-    return out
-
-
-# Coordinates of a fromto row (p_a, p_b) for (p_b × p_a)_i = pb_{i+1} pa_{i+2} − pb_{i+2} pa_{i+1}: the
-# products _CROSS_B · _CROSS_A hold both terms, the first in entries 0:3 and the second in 3:6.
-_CROSS_B = np.array([4, 5, 3, 5, 3, 4])
-_CROSS_A = np.array([2, 0, 1, 1, 2, 0])
-# Index rotations for a row-wise cross product: (a × b)_i = a_{i+1} b_{i+2} − a_{i+2} b_{i+1}.
-_NEXT = np.array([1, 2, 0])
-_PREV = np.array([2, 0, 1])
+# E (9, 3) with E[3j + k, i] = ε_ijk: (p ⊗ n).reshape(9) · E = p × n.
+_LEVI_CIVITA = np.zeros((9, 3))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI_CIVITA[3 * _j + _k, _i], _LEVI_CIVITA[3 * _k + _j, _i] = 1.0, -1.0
