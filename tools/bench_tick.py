@@ -1,6 +1,7 @@
 """Benchmark of the full control tick, against mink's ``solve_ik`` on the closest equivalent problem.
 
-Usage: python tools/bench_tick.py [--ticks N] [--solvers daqp,osqp,proxqp] [--dt 0.01] [--relative] [--breakdown]
+Usage: python tools/bench_tick.py [--ticks N] [--solvers daqp,osqp,proxqp] [--dt 0.01] [--relative]
+                                  [--breakdown [--problem cup-pick|mink]]
 
 Problems (same MJCF, same table, the hands' targets moving every tick, a perfect plant q_next = command.q):
 - ``cup-pick``: our full tick (kinematics, tasks, QP, Ruckig) with two FrameTasks (or ``--relative``: the left
@@ -13,8 +14,13 @@ Problems (same MJCF, same table, the hands' targets moving every tick, a perfect
 - ``margin``: the left hand's target is pushed 0.3 m down through the table with a 10 mm margin in both
   libraries; prints the smallest hand-table distance each one reaches.
 
-Prints median, p95 and p99 of the tick in microseconds, and our/mink ratios. Timing only: no assertions.
-``--breakdown``: instead, the median wall-clock time of each stage of the cup-pick tick per solver (kinematics
+The runs alternate in blocks of 50 ticks, so a change of machine load (these machines are shared) hits both
+libraries alike and the ratio stays meaningful. Prints median, p95 and p99 of the tick in microseconds, the
+our/mink ratio, and the floor of our tick on the mink-equivalent problem: the medians of its three stages
+that no Python-level work can remove (Pinocchio kinematics, the daqp call on the assembled QP, the Ruckig
+update), timed inside the same ticks, with their ratio to mink's tick. Timing only: no assertions.
+``--breakdown``: instead, the median wall-clock time of each stage of our tick (cup-pick, or mink-equivalent
+with ``--problem mink``) per solver (kinematics
 update, each task's objective, each constraint hook, the rest of the QP assembly, the backend solve, the
 violation check, Ruckig, the rest of the command, the rest of the tick), timed with ``perf_counter`` wrappers
 around the stages' methods; the wrappers add ~0.2 us per timed call, so the stages sum to a bit more than the
@@ -108,117 +114,151 @@ class Stages:
         t["tick"] = total
         self.ticks.append(t)
 
+    def record(self) -> None:
+        """End a tick, keeping the stage times as they are."""
+        self.ticks.append(dict(self.tick))
+        self.tick.clear()
+
     def medians(self, warm: int) -> dict[str, float]:
         ticks = self.ticks[warm:]
         return {k: float(np.median([1e6 * t.get(k, 0.0) for t in ticks])) for k in ticks[0]}
 
 
-def ours(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, problem: str,
-         relative: bool = False, push: float = 0.0, stages: Stages | None = None) -> tuple[list[float], float]:
-    """Run our controller; returns the tick times (s) and the smallest hand-table distance (m); ``stages``
-    times every stage of each tick."""
-    q = robot.q_home.copy()
-    robot.update(q)
-    left = FrameTask(robot, "left", position_weight=100.0, orientation_weight=1.0, gain=0.05)
-    right = FrameTask(robot, "right", position_weight=100.0, orientation_weight=1.0, gain=0.05)
-    for task in (left, right):
-        task.set_target_from_configuration(robot)
-    start_l, start_r = left.p_world_target.copy(), right.p_world_target.copy()
-    posture = PostureTask(robot, weight=1e-2, gain=0.05)
-    if problem == "cup-pick":
-        config = ControllerConfig(dt=dt, solver=solver, diagnostics_every=0)
-        align = EllipsoidAlignmentTask(robot, "left", axis_weight=1.0, elongation_weight=1.0, gain=0.05)
-        align.set_direction(np.array([0.0, 1.0, 0.0]))
-        second = right
-        if relative:
-            second = RelativeFrameTask(robot, position_weight=100.0, orientation_weight=1.0, gain=0.05)
-            second.set_target_from_configuration(robot)
-        tasks = [left, second, align, posture, DampingTask(robot, 0.3)]
-        constraints = standard_constraints(robot, config, scene)
-    else:
-        config = ControllerConfig.from_dict({"dt": dt, "solver": solver, "diagnostics_every": 0,
-                                             "obstacles": {"stop_distance": 0.01}})
-        tasks = [left, right, posture]
-        ob = config.obstacles
-        constraints = [VelocityLimit(robot), JointLimitConstraint(robot, weighting=False),
-                       ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain,
-                                          self_collision=False, weighting=False, lag_margin=ob.lag_margin,
-                                          deceleration=ob.deceleration, jerk=ob.jerk)]
-    ctl = Controller(robot, tasks, constraints, config=config)
-    if stages is not None:
-        stages.instrument(ctl)
-    hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
-    dq, times, closest = np.zeros_like(q), [], np.inf
-    for k in range(ticks):
-        goal_l, goal_r = targets(start_l, start_r, k, dt)
-        if push:
-            goal_l = start_l + np.array([0.1, 0.0, -push * min(1.0, k / 200)])
-        left.set_target(goal_l)
-        right.set_target(goal_r)
-        begin = time.perf_counter()
-        cmd = ctl.tick(RobotState(t=k * dt, q=q, dq=dq))
-        times.append(time.perf_counter() - begin)
+class Ours:
+    """Our controller on one problem, one tick per ``step`` (the runner owns ``robot`` and ``scene``: they
+    keep this run's kinematics between its ticks); ``closest``: the smallest hand-table distance (m)
+    after a tick, when ``push``; ``stages`` times every stage of each tick; ``floor`` times the kinematics,
+    backend solve and Ruckig stages only (into ``floor.ticks``)."""
+
+    def __init__(self, robot: RobotModel, scene: Scene, solver: str, dt: float, problem: str,
+                 relative: bool = False, push: float = 0.0, stages: Stages | None = None,
+                 floor: Stages | None = None) -> None:
+        robot.update(robot.q_home)
+        left = FrameTask(robot, "left", position_weight=100.0, orientation_weight=1.0, gain=0.05)
+        right = FrameTask(robot, "right", position_weight=100.0, orientation_weight=1.0, gain=0.05)
+        for task in (left, right):
+            task.set_target_from_configuration(robot)
+        self.start_l, self.start_r = left.p_world_target.copy(), right.p_world_target.copy()
+        posture = PostureTask(robot, weight=1e-2, gain=0.05)
+        if problem == "cup-pick":
+            config = ControllerConfig(dt=dt, solver=solver, diagnostics_every=0)
+            align = EllipsoidAlignmentTask(robot, "left", axis_weight=1.0, elongation_weight=1.0, gain=0.05)
+            align.set_direction(np.array([0.0, 1.0, 0.0]))
+            second = right
+            if relative:
+                second = RelativeFrameTask(robot, position_weight=100.0, orientation_weight=1.0, gain=0.05)
+                second.set_target_from_configuration(robot)
+            tasks = [left, second, align, posture, DampingTask(robot, 0.3)]
+            constraints = standard_constraints(robot, config, scene)
+        else:
+            config = ControllerConfig.from_dict({"dt": dt, "solver": solver, "diagnostics_every": 0,
+                                                 "obstacles": {"stop_distance": 0.01}})
+            tasks = [left, right, posture]
+            ob = config.obstacles
+            constraints = [VelocityLimit(robot), JointLimitConstraint(robot, weighting=False),
+                           ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain,
+                                              self_collision=False, weighting=False, lag_margin=ob.lag_margin,
+                                              deceleration=ob.deceleration, jerk=ob.jerk)]
+        self.ctl = Controller(robot, tasks, constraints, config=config)
         if stages is not None:
-            stages.end_tick(times[-1])
-        q, dq = cmd.q, cmd.dq
-        if push:
-            query = scene.query(q)
-            closest = min(closest, float(np.min(query.distance[hands])))
-    return times, closest
+            stages.instrument(self.ctl)
+        if floor is not None:
+            floor.wrap(robot, "update_checked", "kinematics")
+            floor.wrap(self.ctl.qp._backend, "solve", "QP backend")
+            floor.wrap(self.ctl.smoother, "follow", "Ruckig")
+        self.robot, self.scene, self.left, self.right = robot, scene, left, right
+        self.dt, self.push, self.stages, self.floor = dt, push, stages, floor
+        self.hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
+        self.q, self.dq, self.closest = robot.q_home.copy(), np.zeros(robot.nv), np.inf
+
+    def step(self, k: int) -> float:
+        """Tick k; returns its wall-clock time (s)."""
+        goal_l, goal_r = targets(self.start_l, self.start_r, k, self.dt)
+        if self.push:
+            goal_l = self.start_l + np.array([0.1, 0.0, -self.push * min(1.0, k / 200)])
+        self.left.set_target(goal_l)
+        self.right.set_target(goal_r)
+        begin = time.perf_counter()
+        cmd = self.ctl.tick(RobotState(t=k * self.dt, q=self.q, dq=self.dq))
+        elapsed = time.perf_counter() - begin
+        if self.stages is not None:
+            self.stages.end_tick(elapsed)
+        if self.floor is not None:
+            self.floor.record()
+        self.q, self.dq = cmd.q, cmd.dq
+        if self.push:
+            query = self.scene.query(self.q)
+            self.closest = min(self.closest, float(np.min(query.distance[self.hands])))
+        return elapsed
 
 
-def theirs(robot: RobotModel, scene: Scene, solver: str, ticks: int, dt: float, push: float = 0.0
-           ) -> tuple[list[float], float]:
-    """Run mink's solve_ik on the same MJCF and table; same return values as ``ours``."""
-    model = scene.model
-    configuration = mink.Configuration(model, q=robot.q_home.copy())
-    left = mink.FrameTask(robot.hand_frame("left"), "site", position_cost=10.0, orientation_cost=1.0, gain=0.05)
-    right = mink.FrameTask(robot.hand_frame("right"), "site", position_cost=10.0, orientation_cost=1.0, gain=0.05)
-    posture = mink.PostureTask(model, cost=0.1, gain=0.05)
-    posture.set_target(robot.q_home)
-    for task in (left, right):
-        task.set_target_from_configuration(configuration)
-    start_l = configuration.get_transform_frame_to_world(robot.hand_frame("left"), "site")
-    start_r = configuration.get_transform_frame_to_world(robot.hand_frame("right"), "site")
-    names = robot.joint_names
-    limits = [
-        mink.ConfigurationLimit(model, min_distance_from_limits=0.01),
-        mink.VelocityLimit(model, {n: float(v) for n, v in zip(names, robot.limits.velocity, strict=True)}),
-        mink.CollisionAvoidanceLimit(model, [(HAND_GEOMS, ["table"])], minimum_distance_from_collisions=0.01,
-                                     collision_detection_distance=0.1),
-    ]
-    hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
-    times, closest, failures = [], np.inf, 0
-    for k in range(ticks):
-        goal_l, goal_r = targets(start_l.translation(), start_r.translation(), k, dt)
-        if push:
-            goal_l = start_l.translation() + np.array([0.1, 0.0, -push * min(1.0, k / 200)])
-        left.set_target(mink.SE3.from_rotation_and_translation(start_l.rotation(), goal_l))
-        right.set_target(mink.SE3.from_rotation_and_translation(start_r.rotation(), goal_r))
+class Theirs:
+    """mink's solve_ik on the same MJCF and table, one tick per ``step``; ``closest`` as in ``Ours``."""
+
+    def __init__(self, robot: RobotModel, scene: Scene, solver: str, dt: float, push: float = 0.0) -> None:
+        model = scene.model
+        self.configuration = mink.Configuration(model, q=robot.q_home.copy())
+        frame_l, frame_r = robot.hand_frame("left"), robot.hand_frame("right")
+        self.left = mink.FrameTask(frame_l, "site", position_cost=10.0, orientation_cost=1.0, gain=0.05)
+        self.right = mink.FrameTask(frame_r, "site", position_cost=10.0, orientation_cost=1.0, gain=0.05)
+        self.posture = mink.PostureTask(model, cost=0.1, gain=0.05)
+        self.posture.set_target(robot.q_home)
+        for task in (self.left, self.right):
+            task.set_target_from_configuration(self.configuration)
+        self.start_l = self.configuration.get_transform_frame_to_world(frame_l, "site")
+        self.start_r = self.configuration.get_transform_frame_to_world(frame_r, "site")
+        names = robot.joint_names
+        self.limits = [
+            mink.ConfigurationLimit(model, min_distance_from_limits=0.01),
+            mink.VelocityLimit(model, {n: float(v) for n, v in zip(names, robot.limits.velocity, strict=True)}),
+            mink.CollisionAvoidanceLimit(model, [(HAND_GEOMS, ["table"])], minimum_distance_from_collisions=0.01,
+                                         collision_detection_distance=0.1),
+        ]
+        self.scene, self.solver, self.dt, self.push = scene, solver, dt, push
+        self.hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
+        self.closest, self.failures = np.inf, 0
+
+    def step(self, k: int) -> float:
+        goal_l, goal_r = targets(self.start_l.translation(), self.start_r.translation(), k, self.dt)
+        if self.push:
+            goal_l = self.start_l.translation() + np.array([0.1, 0.0, -self.push * min(1.0, k / 200)])
+        self.left.set_target(mink.SE3.from_rotation_and_translation(self.start_l.rotation(), goal_l))
+        self.right.set_target(mink.SE3.from_rotation_and_translation(self.start_r.rotation(), goal_r))
+        configuration = self.configuration
         begin = time.perf_counter()
         configuration.update()
         try:
-            v = mink.solve_ik(configuration, [left, right, posture], dt, solver, damping=1e-3, limits=limits)
+            v = mink.solve_ik(configuration, [self.left, self.right, self.posture], self.dt, self.solver,
+                              damping=1e-3, limits=self.limits)
         except mink.NoSolutionFound:  # proxqp calls some feasible problems infeasible (pitfalls.md)
-            failures += 1
-            v = np.zeros(model.nv)
-        configuration.integrate_inplace(v, dt)
-        times.append(time.perf_counter() - begin)
-        if push:
-            query = scene.query(configuration.q.copy())
-            closest = min(closest, float(np.min(query.distance[hands])))
-    if failures:
-        print(f"  (mink with {solver}: {failures} of {ticks} solves failed)")
-    return times, closest
+            self.failures += 1
+            v = np.zeros(configuration.model.nv)
+        configuration.integrate_inplace(v, self.dt)
+        elapsed = time.perf_counter() - begin
+        if self.push:
+            query = self.scene.query(configuration.q.copy())
+            self.closest = min(self.closest, float(np.min(query.distance[self.hands])))
+        return elapsed
+
+
+def interleaved(runners: list, ticks: int, block: int = 50) -> list[list[float]]:
+    """Tick times (s) of each runner, the runners taking ``block`` ticks each in turn: the load of the shared
+    machine drifts over seconds, which hits every runner alike, while each block keeps its own caches warm
+    (one tick each in turn evicts the others' data and code and slows both libraries by ~1.5x)."""
+    times: list[list[float]] = [[] for _ in runners]
+    for start in range(0, ticks, block):
+        for runner, out in zip(runners, times, strict=True):
+            out.extend(runner.step(k) for k in range(start, min(start + block, ticks)))
+    return times
 
 
 def breakdown(robot: RobotModel, scene: Scene, args: argparse.Namespace, warm: int) -> None:
-    """Print the median time (us) of each stage of the cup-pick tick, one column per solver."""
+    """Print the median time (us) of each stage of our tick on ``args.problem``, one column per solver."""
     solvers = args.solvers.split(",")
     columns = []
     for solver in solvers:
         stages = Stages()
-        ours(robot, scene, solver, args.ticks, args.dt, "cup-pick", args.relative, stages=stages)
+        interleaved([Ours(robot, scene, solver, args.dt, args.problem, args.relative, stages=stages)], args.ticks)
         columns.append(stages.medians(warm))
     labels = [k for k in columns[0] if k != "tick"] + ["tick"]
     print(f"{'stage (median us)':<52}" + "".join(f"{s:>10}" for s in solvers))
@@ -232,31 +272,47 @@ def main() -> None:
     parser.add_argument("--solvers", default="daqp,osqp,proxqp")
     parser.add_argument("--dt", type=float, default=0.01)
     parser.add_argument("--relative", action="store_true", help="cup-pick with a RelativeFrameTask")
-    parser.add_argument("--breakdown", action="store_true", help="median time of each stage of the cup-pick tick")
+    parser.add_argument("--breakdown", action="store_true", help="median time of each stage of our tick")
+    parser.add_argument("--problem", choices=("cup-pick", "mink"), default="cup-pick",
+                        help="the problem of --breakdown: cup-pick or mink-equivalent")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", module="qpsolvers")  # mink's OSQP path converts dense matrices each call
-    robot = RobotModel()
-    scene = Scene(robot, load_obstacles(TABLE))
-    # mink's limit checks only the listed pairs: give ours the robot-table pairs only, no self-collision.
-    table_only = Scene(robot, load_obstacles(TABLE), self_collision=False)
+    def robot_and_scenes() -> tuple[RobotModel, Scene, Scene]:
+        """A robot model with the table scene and (as mink's limit checks only the listed pairs) the
+        robot-table pairs alone, without self-collision."""
+        robot = RobotModel()
+        return robot, Scene(robot, load_obstacles(TABLE)), Scene(robot, load_obstacles(TABLE), self_collision=False)
+
     warm = 100
     if args.breakdown:
-        breakdown(robot, scene, args, warm)
+        robot, scene, table_only = robot_and_scenes()
+        breakdown(robot, scene if args.problem == "cup-pick" else table_only, args, warm)
         return
     print(f"{'problem':<28}{'solver':<8}{'median us':>11}{'p95 us':>10}{'p99 us':>10}{'ours/mink':>11}")
     for solver in args.solvers.split(","):
-        t, _ = ours(robot, scene, solver, args.ticks, args.dt, "cup-pick", args.relative)
-        med, p95, p99 = stats(t[warm:])
-        print(f"{'cup-pick (ours)':<28}{solver:<8}{med:>11.1f}{p95:>10.1f}{p99:>10.1f}{'':>11}")
-        t_ours, _ = ours(robot, table_only, solver, args.ticks, args.dt, "mink")
-        t_mink, _ = theirs(robot, table_only, solver, args.ticks, args.dt)
-        o, m = stats(t_ours[warm:]), stats(t_mink[warm:])
-        print(f"{'mink-equivalent (ours)':<28}{solver:<8}{o[0]:>11.1f}{o[1]:>10.1f}{o[2]:>10.1f}{o[0] / m[0]:>11.2f}")
-        print(f"{'mink-equivalent (mink)':<28}{solver:<8}{m[0]:>11.1f}{m[1]:>10.1f}{m[2]:>10.1f}")
-    _, d_ours = ours(robot, table_only, "daqp", 400, args.dt, "mink", push=0.3)
-    _, d_mink = theirs(robot, table_only, "daqp", 400, args.dt, push=0.3)
-    print(f"margin 10 mm, hand pushed 0.3 m into the table: closest hand-table distance ours {1e3 * d_ours:.1f} mm, "
-          f"mink {1e3 * d_mink:.1f} mm")
+        floor = Stages()
+        (robot_c, scene, _), (robot_m, _, table_only) = robot_and_scenes(), robot_and_scenes()
+        runners = [Ours(robot_c, scene, solver, args.dt, "cup-pick", args.relative),
+                   Ours(robot_m, table_only, solver, args.dt, "mink", floor=floor),
+                   Theirs(robot_m, table_only, solver, args.dt)]
+        t_cup, t_ours, t_mink = (stats(t[warm:]) for t in interleaved(runners, args.ticks))
+        print(f"{'cup-pick (ours)':<28}{solver:<8}{t_cup[0]:>11.1f}{t_cup[1]:>10.1f}{t_cup[2]:>10.1f}{'':>11}")
+        print(f"{'mink-equivalent (ours)':<28}{solver:<8}{t_ours[0]:>11.1f}{t_ours[1]:>10.1f}{t_ours[2]:>10.1f}"
+              f"{t_ours[0] / t_mink[0]:>11.2f}")
+        print(f"{'mink-equivalent (mink)':<28}{solver:<8}{t_mink[0]:>11.1f}{t_mink[1]:>10.1f}{t_mink[2]:>10.1f}")
+        if runners[2].failures:
+            print(f"  (mink with {solver}: {runners[2].failures} of {args.ticks} solves failed)")
+        parts = floor.medians(warm)
+        total = parts["kinematics"] + parts["QP backend"] + parts["Ruckig"]
+        print(f"  floor of ours on mink-equivalent: kinematics {parts['kinematics']:.1f} + {solver} "
+              f"{parts['QP backend']:.1f} + Ruckig {parts['Ruckig']:.1f} = {total:.1f} us = "
+              f"{total / t_mink[0]:.2f} x mink's median")
+    robot, _, table_only = robot_and_scenes()
+    push = [Ours(robot, table_only, "daqp", args.dt, "mink", push=0.3),
+            Theirs(robot, table_only, "daqp", args.dt, push=0.3)]
+    interleaved(push, 400)
+    print(f"margin 10 mm, hand pushed 0.3 m into the table: closest hand-table distance ours "
+          f"{1e3 * push[0].closest:.1f} mm, mink {1e3 * push[1].closest:.1f} mm")
 
 
 if __name__ == "__main__":

@@ -329,23 +329,24 @@ class Scene:
         else:
             select = slice(None)
         K = code.size
-        # Z = [n, p ⊗ n] (K, 4, 3) with p the contact midpoint, and M = [J_v; E J_ω] (12, nv) with
-        # (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: then −(Z M)·support = −nᵀ(J_1 − J_2), J_x = J_v − [p]× J_ω,
-        # is the distance Jacobian, in two products.
+        # Z = [n, p ⊗ n] (K, 12) with p the contact midpoint, and M = L J = [J_v; E J_ω] (12, nv) with
+        # (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: −(Z M)·support = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω,
+        # the distance Jacobian, in two products.
         Z = np.empty((K, 4, 3))
         normal = Z[:, 0]
         normal[...] = contact.frame[select, :3]
-        mid = np.array(contact.pos[select])  # a copy: the query's arrays outlive the next mj_collision
+        mid = contact.pos[select]
+        if K == d.ncon:
+            mid = mid.copy()  # a view until now: the query's arrays outlive the next mj_collision
         np.multiply(mid[:, :, None], normal[:, None, :], out=Z[:, 1:])
-        J = self.robot.data.J
-        M = np.concatenate((J[:3], np.dot(_LEVI_CIVITA, J[3:])))
-        jacobian = np.dot(Z.reshape(K, 12), M)
+        jacobian = np.dot(Z.reshape(K, 12), np.dot(_POINT_ROWS, self.robot.data.J))
         jacobian *= self._code_support[code]
         return DistanceQuery(self._code_pair[code], contact.dist[select], jacobian, n_pairs, mid, normal,
                              self._code_sign[code])
 
 
-# E (9, 3) with E[3j + k, i] = ε_ijk: (p ⊗ n).reshape(9) · E = p × n.
-_LEVI_CIVITA = np.zeros((9, 3))
+# L (12, 6) = blkdiag(I₃, E) with E (9, 3), E[3j + k, i] = ε_ijk, so that (p ⊗ n).reshape(9) · E = p × n.
+_POINT_ROWS = np.zeros((12, 6))
+_POINT_ROWS[:3, :3] = np.eye(3)
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _LEVI_CIVITA[3 * _j + _k, _i], _LEVI_CIVITA[3 * _k + _j, _i] = 1.0, -1.0
+    _POINT_ROWS[3 + 3 * _j + _k, 3 + _i], _POINT_ROWS[3 + 3 * _k + _j, 3 + _i] = 1.0, -1.0
