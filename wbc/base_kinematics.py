@@ -26,8 +26,9 @@ def lateral_row(yaw: float) -> np.ndarray:
 
 def wheel_speeds(forward: float, yaw_rate: float, base: BaseGeometry) -> np.ndarray:
     """[left, right] wheel angular speeds (rad/s) for a forward speed (m/s) and a yaw rate (rad/s)."""
-    half = 0.5 * base.track_width
-    return np.array([forward - half * yaw_rate, forward + half * yaw_rate]) / base.wheel_radius
+    half, radius = 0.5 * base.track_width, base.wheel_radius
+    # Divided before the array is built: for floats, one numpy call instead of two.
+    return np.array([(forward - half * yaw_rate) / radius, (forward + half * yaw_rate) / radius])
 
 
 def twist_from_wheel_speeds(wheels: np.ndarray, base: BaseGeometry) -> np.ndarray:

@@ -249,8 +249,9 @@ class Controller:
         self.dt = self.config.dt
         nv = robot.nv
         base = robot.group_indices.get("base")
-        self._base = base if base is not None and base.size == 3 else None
-        joints = np.setdiff1d(np.arange(nv), self._base) if self._base is not None else np.arange(nv)
+        # Python ints: unpacking an index array and indexing with its numpy ints costs ~1 us per tick.
+        self._base = tuple(int(i) for i in base) if base is not None and base.size == 3 else None
+        joints = np.setdiff1d(np.arange(nv), base) if self._base is not None else np.arange(nv)
         # The arm, hip and neck joints: a slice when contiguous (views instead of fancy-index copies).
         contiguous = joints.size > 0 and joints[-1] - joints[0] == joints.size - 1
         self._joints = slice(int(joints[0]), int(joints[-1]) + 1) if contiguous else joints
@@ -271,6 +272,10 @@ class Controller:
         self.smoother = Smoother(self.dt, v, a, j)
         self._lower, self._upper = np.full(v.size, -np.inf), np.full(v.size, np.inf)
         self._target = np.empty(v.size)
+        # The joints' entries of the reused buffers, and the base geometry of the wheel speeds (every tick).
+        self._lower_joints, self._upper_joints = self._lower[self._offset:], self._upper[self._offset:]
+        self._target_joints = self._target[self._offset:]
+        self._geometry = robot.description.base
         self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
                      self.config.tolerance, self._gain_cap())
         self.reset()
@@ -321,7 +326,7 @@ class Controller:
         yaw = float(q[byaw])
         v[0] = math.cos(yaw) * (float(step[bx]) / dt) + math.sin(yaw) * (float(step[by]) / dt)
         v[1] = float(step[byaw]) / dt
-        np.divide(step[self._joints], dt, out=v[2:])
+        np.divide(step[self._joints], dt, out=self._target_joints)
         return v
 
     # -- the tick ----------------------------------------------------------------------------------
@@ -376,35 +381,36 @@ class Controller:
 
     def _command(self, q: np.ndarray, step: np.ndarray, t: float, braking: bool) -> Command:
         """Smooth the step (or brake if ``braking``) and build the command; tells the constraints."""
-        sm = self.smoother
-        yaw_before = float(sm.position[1]) if self._base is not None else 0.0
+        sm, base = self.smoother, self._base
+        yaw_before = float(sm.position[1]) if base is not None else 0.0
         if braking:
             sm.brake()
         else:
             # Never further beyond a limit than the measured q already is (a start outside the limits).
             qj = q[self._joints]
-            np.minimum(self._q_min, qj, out=self._lower[self._offset:])
-            np.maximum(self._q_max, qj, out=self._upper[self._offset:])
+            np.minimum(self._q_min, qj, out=self._lower_joints)
+            np.maximum(self._q_max, qj, out=self._upper_joints)
             stopped = sm.follow(self._target_velocity(q, step), self._lower, self._upper)
-            if stopped.any():
-                self.held += int(stopped.sum())
+            self.held += np.count_nonzero(stopped)  # a third of the cost of stopped.any()
+        position, velocity = sm.position, sm.velocity
         nv = self.robot.nv
         q_cmd, dq_cmd = np.empty(nv), np.empty(nv)
-        q_cmd[self._joints] = sm.position[self._offset:]
-        dq_cmd[self._joints] = sm.velocity[self._offset:]
-        wheels = np.zeros(2)
-        if self._base is not None:
-            bx, by, byaw = self._base
-            ds = sm.position[0] - self._path
-            self._path = sm.position[0]
-            yaw = float(sm.position[1])
+        q_cmd[self._joints] = position[self._offset:]
+        dq_cmd[self._joints] = velocity[self._offset:]
+        if base is None:
+            wheels = np.zeros(2)
+        else:  # Python floats: numpy scalar arithmetic costs several times more
+            bx, by, byaw = base
+            path, yaw = float(position[0]), float(position[1])
+            ds = path - self._path
+            self._path = path
             mid = 0.5 * (yaw_before + yaw)
-            q_cmd[bx] = q[bx] + ds * math.cos(mid)
-            q_cmd[by] = q[by] + ds * math.sin(mid)
+            q_cmd[bx] = float(q[bx]) + ds * math.cos(mid)
+            q_cmd[by] = float(q[by]) + ds * math.sin(mid)
             q_cmd[byaw] = yaw
-            forward, yaw_rate = float(sm.velocity[0]), float(sm.velocity[1])
+            forward, yaw_rate = float(velocity[0]), float(velocity[1])
             dq_cmd[bx], dq_cmd[by], dq_cmd[byaw] = forward * math.cos(yaw), forward * math.sin(yaw), yaw_rate
-            wheels = wheel_speeds(forward, yaw_rate, self.robot.description.base)
+            wheels = wheel_speeds(forward, yaw_rate, self._geometry)
         step_cmd = dq_cmd * self.dt
         for con in self.constraints:
             con.observe(step_cmd)
