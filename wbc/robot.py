@@ -211,8 +211,9 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.nq,):
             raise InputError(f"{name}: shape {q.shape}, expected ({self.nq},)")
-        # A finite sum proves every entry finite; an overflowing sum falls through to the exact scan.
-        if math.isfinite(float(np.add.reduce(q))):
+        # A finite sum proves every entry finite; an overflowing sum falls through to the exact scan. Summed as
+        # Python floats: half the cost of a numpy reduction on a vector this short.
+        if math.isfinite(sum(q.tolist())):
             return q
         bad = np.flatnonzero(~np.isfinite(q))
         if bad.size:
