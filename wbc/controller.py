@@ -345,7 +345,9 @@ class Controller:
             self.robot.update_checked(q)  # q was validated just above
             result = self._solve(diagnostics)
             command = self._command(q, result.x, state.t, braking=False)
-            self._diagnose(diagnostics, q, result.x)
+            every = self.config.diagnostics_every
+            if every and (self.ticks - 1) % every == 0:
+                self._diagnose(diagnostics, q, result.x)
         except Exception as exc:  # a tick must always return a command: brake and report
             self.failures += 1
             diagnostics["flags"].append("braking")
@@ -437,12 +439,9 @@ class Controller:
     # -- diagnostics -------------------------------------------------------------------------------
 
     def _diagnose(self, out: dict[str, Any], q: np.ndarray, step: np.ndarray) -> None:
-        """Every ``diagnostics_every`` ticks (they cost more than the QP): task error norms, the names of the
-        binding bounds and rows, conventional and extended manipulability of both hands (method.md 2, 6),
-        the similarity index and anisotropy of every task with a ``direction`` and a ``side`` (method.md 7)."""
-        every = self.config.diagnostics_every
-        if every == 0 or (self.ticks - 1) % every:
-            return
+        """Run by ``tick`` every ``diagnostics_every`` ticks (they cost more than the QP): task error norms, the
+        names of the binding bounds and rows, conventional and extended manipulability of both hands (method.md
+        2, 6), the similarity index and anisotropy of every task with a ``direction`` and a ``side`` (method.md 7)."""
         robot = self.robot
         out["task_errors"] = {t.name: float(np.linalg.norm(t.compute_error(robot))) for t in self.tasks}
         out["active_constraints"] = self.qp.active(step, robot.joint_names)
