@@ -30,8 +30,9 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 
 from wbc.errors import ConfigError
 
-# Looked up once: an attribute of the enum class costs ~0.1 us per access.
+# Looked up once: an attribute of the enum classes costs ~0.1 us per access.
 _RUNNING = (Result.Working, Result.Finished)
+_VELOCITY = ControlInterface.Velocity
 
 
 class Smoother:
@@ -106,7 +107,7 @@ class Smoother:
         time-optimal stop inside [``lower``, ``upper``] (n,) (±inf: unbounded). Returns the mask (n,) of the
         DoFs the filter made brake."""
         inp = self._input
-        inp.control_interface = ControlInterface.Velocity
+        inp.control_interface = _VELOCITY
         target = np.minimum(np.maximum(target_velocity, self._v_min), self.v_max)  # np.clip costs 2x more
         inp.target_velocity = target.tolist()
         before = self.position, self.velocity, self.acceleration
