@@ -245,6 +245,22 @@ def test_bad_state_and_failing_task_brake_without_raising(robot):
     assert not cmd.braking
 
 
+def test_smoother_filter_holds_a_joint_the_qp_drives_into_its_limit(robot):
+    """Without the joint-limit constraint the QP drives a joint toward a target past its limit: the smoother's
+    position filter brakes it, the braked joint-ticks are counted in ``held`` and reported."""
+    from wbc.constraints import VelocityLimit
+
+    j = robot.joint_names.index("left_elbow_pitch")
+    target = robot.q_home.copy()
+    target[j] = robot.limits.q_max[j] + 0.5
+    robot.update(robot.q_home)
+    ctl = Controller(robot, [PostureTask(robot, weight=1.0, gain=0.5, target=target)], [VelocityLimit(robot)], dt=DT)
+    commands = rollout(ctl, robot.q_home, 300)
+    assert ctl.held > 0 and commands[-1].diagnostics["held"] == ctl.held
+    assert max(cmd.q[j] for cmd in commands) <= robot.limits.q_max[j] + TOL
+    assert commands[-1].q[j] == pytest.approx(robot.limits.q_max[j], abs=2e-3)
+
+
 def test_diagnostics_report_manipulability_and_timing(robot, table_scene):
     robot.update(robot.q_home)
     left, right, posture = hand_tasks(robot)

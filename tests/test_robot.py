@@ -108,6 +108,11 @@ def test_q_from_dict_and_check_q_errors(robot):
     bad[5] = np.nan
     with pytest.raises(InputError, match="hip_roll"):
         robot.update(bad)
+    huge = np.full(robot.nq, 1e308)  # finite entries whose sum overflows: the exact scan accepts them
+    np.testing.assert_array_equal(robot.check_q(huge), huge)
+    bad[3], bad[5] = np.inf, -np.inf  # the sum is NaN; the first bad entry is named
+    with pytest.raises(InputError, match=r"hip_yaw.*inf"):
+        robot.check_q(bad)
     with pytest.raises(InputError, match="frame 'left_foot'"):
         robot.placement("left_foot")
 

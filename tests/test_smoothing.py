@@ -61,6 +61,25 @@ def test_position_filter_keeps_the_stop_inside_the_limits():
     assert sm.position[0] == pytest.approx(0.2, abs=2e-3) and sm.position[1] == pytest.approx(-0.1, abs=2e-3)
 
 
+def test_surely_inside_bound_is_conservative():
+    """Whenever the closed-form excursion bound skips the exact stop, the exact stop stays strictly inside; a NaN
+    state never passes the bound."""
+    rng = np.random.default_rng(0)
+    sm = Smoother(DT, V, A, J)
+    lower, upper = np.array([-0.3, -np.inf]), np.array([0.3, 0.2])
+    passed = 0
+    for _ in range(500):
+        sm.reset(rng.uniform(-0.25, 0.15, 2), rng.uniform(-1.0, 1.0, 2) * V)
+        sm.acceleration = rng.uniform(-1.0, 1.0, 2) * A
+        if sm._surely_inside(lower, upper):
+            passed += 1
+            low, high = sm.stop_extrema()
+            assert np.all(low > lower) and np.all(high < upper)
+    assert 0 < passed < 500
+    sm.reset(np.zeros(2), np.array([np.nan, 0.0]))
+    assert not sm._surely_inside(lower, upper)
+
+
 def test_bad_limits_are_rejected():
     with pytest.raises(ConfigError, match="jerk"):
         Smoother(DT, V, A, np.array([80.0, 0.0]))
