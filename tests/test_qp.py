@@ -6,6 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.conftest import random_q
+from tests.tasks.helpers import every_task, set_targets
+from wbc.constraints import JointLimitConstraint
 from wbc.constraints.base import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.qp import INF, QP, SOLVERS, make_backend, merge_bounds
@@ -126,3 +129,48 @@ def test_unknown_solver_and_bad_settings_name_the_field():
         QP(3, "quadprog")
     with pytest.raises(ConfigError, match="regularization"):
         QP(3, regularization=0.0)
+
+
+class Dense(Task):
+    """Another task's term handed to the QP in the dense form, to check the factored forms' sums."""
+
+    def __init__(self, task: Task) -> None:
+        super().__init__(gain=task.gain, name=task.name)
+        self.task = task
+        self.rate_limited = task.rate_limited
+
+    def compute_error(self, robot):
+        return self.task.compute_error(robot)
+
+    def compute_jacobian(self, robot):
+        return self.task.compute_jacobian(robot)
+
+    def compute_qp_objective(self, robot) -> Objective:
+        term = self.task.compute_qp_objective(robot)
+        return Objective(np.array(term.H), np.array(term.c))
+
+
+@pytest.mark.parametrize("gain_cap", [None, 0.25])
+@pytest.mark.parametrize("weighting", [False, True])
+def test_build_sums_the_factored_terms_as_the_dense_ones(robot, gain_cap, weighting):
+    """Least-squares rows stacked over more rows than the first buffer holds, diagonal terms, a dense one;
+    LM damping on some; the gain cap scaling the linear terms of the tasks above it."""
+    rng = np.random.default_rng(80)
+    robot.update(random_q(robot, rng))
+    tasks = every_task(robot)
+    set_targets(tasks, robot, np.array([0.0, 1.0, 0.0]))
+    tasks[0].gain = 0.9  # above the cap
+    tasks.append(Target(0.01 * rng.standard_normal(robot.nv)))
+    constraints = [JointLimitConstraint(robot, weighting=weighting)]
+    robot.update(random_q(robot, rng))
+    factored, dense = QP(robot.nv, gain_cap=gain_cap), QP(robot.nv, gain_cap=gain_cap)
+    dense.build(robot, [Dense(t) for t in tasks], constraints, 0.01)
+    scale = np.abs(dense.H).max()
+    for _ in range(2):  # the first build grows the stack while rows are being written, the second reuses it
+        factored.build(robot, tasks, constraints, 0.01)
+        assert factored._m_rows > 16
+        assert np.abs(factored.H - dense.H).max() <= 1e-12 * scale
+        assert np.abs(factored.c - dense.c).max() <= 1e-12 * np.abs(dense.c).max()
+        assert np.array_equal(factored.H, factored.H.T)
+        np.testing.assert_array_equal(factored.metric, dense.metric)
+    assert weighting == bool((factored.metric > 1.0).any())

@@ -33,7 +33,7 @@ import numpy as np
 from wbc.constraints.base import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Task
+from wbc.tasks.base import Objective, Task
 
 SOLVERS = ("daqp", "osqp", "proxqp")
 INF = 1e20  # what the solvers read as "unbounded"
@@ -280,6 +280,16 @@ class QP:
         self._ineq: list[Rows] = []
         self._H_diag = _diagonal_view(self.H)
         self._scratch = np.empty(nv)
+        self._rows, self._residual = np.empty((0, nv)), np.empty(0)  # the stacked least-squares terms
+        self._m_rows = -1  # the row count of the views ``_A``, ``_At``, ``_r`` of them
+
+    def _grow_rows(self, rows: int) -> None:
+        """Room for at least ``rows`` stacked least-squares rows, keeping those already written."""
+        rows = max(rows, 2 * len(self._residual), 16)
+        A, r = np.empty((rows, self.nv)), np.empty(rows)
+        A[: len(self._residual)] = self._rows
+        r[: len(self._residual)] = self._residual
+        self._rows, self._residual, self._m_rows = A, r, -1
 
     # Views of the stacked rows [G; A] of the last build.
     @property
@@ -313,33 +323,54 @@ class QP:
               relax: str | None = None) -> None:
         """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
 
+        The tasks' least-squares terms (``Objective.least_squares``) are stacked into rows A (m, nv) and a
+        residual r (m,), so H = AᵀA + Σ other terms' H + diag(ε·W + Σμ) and c = Aᵀr + Σ other terms' c.
+
         ``relax`` (the fallbacks when the full problem is infeasible): 'rows' makes the inequality rows soft,
         G Δq − s ≤ h with slacks s ≥ 0 priced ``SLACK_LINEAR``·Σs + ½``SLACK_QUADRATIC``·‖s‖² (the least
         violation of the rows while every box holds, so the motion stays one the smoother can follow);
         'bounds' drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0).
         """
-        H, c = self.H, self.c
+        H, c, diag = self.H, self.c, self._H_diag
         cap = self.gain_cap
-        first = True
+        m = 0  # rows stacked from the least-squares terms
+        mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
+        others: list[tuple[Objective, float | None]] = []  # the other terms, added after the product
         for task in tasks:
-            objective = task.compute_qp_objective(robot)
+            term = task.compute_qp_objective(robot)
             scale = cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else None
-            if first:  # the first term is written, not added to zeros
-                np.copyto(H, objective.H)
-                if scale is None:
-                    np.copyto(c, objective.c)
-                else:  # c is linear in the gain: the term of gain = cap
-                    np.multiply(objective.c, scale, out=c)
-                first = False
+            mu += term.mu
+            if term.A is None:
+                others.append((term, scale))
                 continue
-            np.add(H, objective.H, out=H)
+            k = len(term.r)
+            if m + k > len(self._residual):
+                self._grow_rows(m + k)
+            self._rows[m:m + k] = term.A
             if scale is None:
-                np.add(c, objective.c, out=c)
-            else:
-                c += scale * objective.c
-        if first:
+                self._residual[m:m + k] = term.r
+            else:  # c = Aᵀr is linear in the gain: the term of gain = cap
+                np.multiply(term.r, scale, out=self._residual[m:m + k])
+            m += k
+        if m:  # H = ΣAᵀA and c = ΣAᵀr of the least-squares terms, one product each
+            if m != self._m_rows:  # views made once: each slice costs a NumPy call per tick
+                A = self._rows[:m]
+                self._A, self._At, self._r, self._m_rows = A, A.T, self._residual[:m], m
+            np.dot(self._At, self._A, out=H)  # A.T of A itself: numpy's syrk, so H is exactly symmetric
+            np.dot(self._r, self._A, out=c)
+        else:
             H.fill(0.0)
             c.fill(0.0)
+        for term, scale in others:
+            if term.d is not None:
+                np.add(diag, term.d, out=diag)
+            else:
+                np.add(H, term.H, out=H)
+            if term.has_c:
+                if scale is None:
+                    np.add(c, term.c, out=c)
+                else:
+                    c += scale * term.c
         metric = self.metric
         weighted = False
         bounds: list[Bounds] = []
@@ -367,14 +398,15 @@ class QP:
                 rows = con.compute_qp_equalities(robot, dt)
                 if rows is not None and rows.vector.size:
                     eq.append(rows)
-        diag = self._H_diag
         if weighted:
             np.minimum(metric, self.metric_cap, out=metric)
             np.multiply(metric, self.regularization, out=self._scratch)
+            if mu:
+                np.add(self._scratch, mu, out=self._scratch)
             np.add(diag, self._scratch, out=diag)
         else:  # all ones: the regulariser is ε on the diagonal
             metric.fill(1.0)
-            np.add(diag, self.regularization, out=diag)
+            np.add(diag, self.regularization + mu, out=diag)
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
         np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
         np.minimum(ub, INF, out=self._ub_solver)

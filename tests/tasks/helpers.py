@@ -8,7 +8,10 @@ import numpy as np
 
 from tests.conftest import central_difference, random_q
 from wbc.robot import RobotModel
+from wbc.tasks import DampingTask, FrameTask, ManipulabilityTask, PostureTask, RelativeFrameTask
 from wbc.tasks.base import Objective, Task
+from wbc.tasks.base_task import BaseTask
+from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 
 
 def fd_jacobian_error(task: Task, robot: RobotModel, q: np.ndarray, h: float = 1e-6) -> float:
@@ -23,8 +26,12 @@ def fd_jacobian_error(task: Task, robot: RobotModel, q: np.ndarray, h: float = 1
 
 
 def generic_objective(task: Task, robot: RobotModel) -> Objective:
-    """The base-class formula, to compare with a task's faster override."""
-    return Task.compute_qp_objective(task, robot)
+    """The dense formula of ``wbc.tasks.base`` from the task's error and Jacobian, H = JᵀWJ + μI and
+    c = gain·JᵀWe, to compare with a task's objective (whatever its form)."""
+    e, J = task.compute_error_and_jacobian(robot)
+    w = np.broadcast_to(task.weight, e.shape)
+    mu = task.lm_damping * float(e @ (w * e))
+    return Objective(J.T @ (w[:, None] * J) + mu * np.eye(J.shape[1]), task.gain * (J.T @ (w * e)))
 
 
 def descend(task: Task, robot: RobotModel, q: np.ndarray, steps: int = 20, damping: float = 1e-6
@@ -64,3 +71,29 @@ def worst_mink_mismatch(ours: Task, theirs, robot: RobotModel, random_target, mi
         worst_e = max(worst_e, np.abs(mink_map(e, T_target.rotation) - theirs.compute_error(configuration)).max())
         worst_J = max(worst_J, np.abs(D @ J - theirs.compute_jacobian(configuration)).max())
     return worst_e, worst_J
+
+
+def every_task(robot: RobotModel) -> list[Task]:
+    """One task of each kind (each FrameTask mode), with per-row weights and LM damping; targets not set
+    (``set_targets``)."""
+    frames = [FrameTask(robot, "left", position_weight=[100.0, 50.0, 20.0], orientation_weight=[1.0, 2.0, 3.0],
+                        mode=mode, gain=0.3, lm_damping=0.1) for mode in ("pose", "position", "orientation")]
+    relative = RelativeFrameTask(robot, position_weight=30.0, orientation_weight=[1.0, 0.0, 2.0], gain=0.4,
+                                 lm_damping=0.2)
+    align = EllipsoidAlignmentTask(robot, "right", axis_weight=2.0, elongation_weight=0.5, rho_target=0.95,
+                                   gain=0.2, lm_damping=0.05)
+    posture = PostureTask(robot, weight=np.linspace(0.1, 1.0, robot.nv - 3), gain=0.1, lm_damping=0.3)
+    base = BaseTask(robot, weight=[1.0, 2.0, 0.5], dt=0.01, gain=0.5, lm_damping=0.1)
+    base.set_target([0.3, -0.2, 1.0])
+    manipulability = ManipulabilityTask(robot, target=1e3, weight=0.5, gain=0.2, lm_damping=0.1)
+    damping = DampingTask(robot, np.linspace(0.1, 1.0, robot.nv))
+    return [*frames, relative, align, posture, base, manipulability, damping]
+
+
+def set_targets(tasks: list[Task], robot: RobotModel, direction: np.ndarray) -> None:
+    """Targets of ``every_task``: the frames' current poses, the alignment's ``direction`` (3,)."""
+    for task in tasks:
+        if isinstance(task, (FrameTask, RelativeFrameTask)):
+            task.set_target_from_configuration(robot)
+        elif isinstance(task, EllipsoidAlignmentTask):
+            task.set_direction(direction)

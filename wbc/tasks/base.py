@@ -6,14 +6,14 @@ e(q + Δq) ≈ (1 − gain)·e(q), i.e. it contributes
 
     ‖√W (J Δq + gain·e)‖² + μ ‖Δq‖²,   μ = lm_damping · ‖√W e‖²   (Levenberg–Marquardt damping)
 
-to the objective, so H += JᵀWJ + μI and c += gain·JᵀW e. ``weight`` W is a scalar or a (k,) vector of
-per-row weights (cost units: 1/(error unit)²).
+to the objective, so H += JᵀWJ + μI and c += gain·JᵀW e: the least-squares ``Objective`` with rows √W J and
+residual gain·√W e. ``weight`` W is a scalar or a (k,) vector of per-row weights (cost units:
+1/(error unit)²).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,12 +21,63 @@ from wbc.errors import InputError
 from wbc.robot import RobotModel
 
 
-@dataclass
 class Objective:
-    """A quadratic term ½ Δqᵀ H Δq + cᵀ Δq with H (nv, nv) symmetric PSD and c (nv,)."""
+    """A task's term ½ ΔqᵀHΔq + cᵀΔq of the QP objective, H (nv, nv) symmetric PSD and c (nv,).
 
-    H: np.ndarray
-    c: np.ndarray
+    ``Objective(H, c)`` is the dense form (mink's ``Objective``); a user-written task may always return it.
+    The built-in tasks return one of two factored forms instead, which ``QP.build`` sums with a few NumPy
+    calls for all tasks together rather than a few per task (each call costs ~1 us at this size):
+
+    - ``Objective.least_squares(A, r, mu)``: ½‖AΔq + r‖² + ½μ‖Δq‖² less its constant, i.e. H = AᵀA + μI and
+      c = Aᵀr, with rows A (k, nv), residual r (k,) and μ ≥ 0 (LM damping). The QP stacks the rows of every
+      such term and forms ΣAᵀA and ΣAᵀr with one product each.
+    - ``Objective.diagonal(d, c, mu)``: H = diag(d) + μI with d (nv,), and c (nv,) or None for c = 0 (then
+      ``has_c`` is False and the QP skips it); the QP adds d to the diagonal of its H.
+
+    ``A``, ``r`` and ``d`` are None outside their form, ``mu`` is 0. ``H`` and ``c`` of a factored form are
+    formed on first access, read-only.
+    """
+
+    __slots__ = ("A", "_H", "_c", "d", "has_c", "mu", "r")
+
+    def __init__(self, H: np.ndarray, c: np.ndarray) -> None:
+        self._H, self._c, self.has_c = H, c, True
+        self.A = self.r = self.d = None
+        self.mu = 0.0
+
+    @classmethod
+    def least_squares(cls, A: np.ndarray, r: np.ndarray, mu: float = 0.0) -> Objective:
+        """The term of ½‖AΔq + r‖² + ½μ‖Δq‖², A (k, nv), r (k,)."""
+        term = cls.__new__(cls)
+        term._H = term._c = term.d = None
+        term.A, term.r, term.mu, term.has_c = A, r, mu, True
+        return term
+
+    @classmethod
+    def diagonal(cls, d: np.ndarray, c: np.ndarray | None = None, mu: float = 0.0) -> Objective:
+        """H = diag(d) + μI, d (nv,); c (nv,), None for c = 0."""
+        term = cls.__new__(cls)
+        term._H = term.A = term.r = None
+        term.d, term._c, term.mu, term.has_c = d, c, mu, c is not None
+        return term
+
+    @property
+    def H(self) -> np.ndarray:
+        if self._H is None:
+            H = np.dot(self.A.T, self.A) if self.A is not None else np.diag(self.d)
+            if self.mu:
+                add_to_diagonal(H, self.mu)
+            H.setflags(write=False)
+            self._H = H
+        return self._H
+
+    @property
+    def c(self) -> np.ndarray:
+        if self._c is None:
+            c = np.dot(self.r, self.A) if self.A is not None else np.zeros(self.d.shape[0])
+            c.setflags(write=False)
+            self._c = c
+        return self._c
 
 
 def finite_array(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
@@ -56,16 +107,14 @@ def joint_weight_scale(weights: np.ndarray | None, nv: int, columns: np.ndarray,
 def selection_objective(nv: int, indices: np.ndarray, e: np.ndarray, weight: float | np.ndarray, gain: float,
                         lm_damping: float) -> Objective:
     """The objective of a task whose Jacobian selects the joints ``indices`` (J = rows of I): JᵀWJ is
-    diagonal, so it is filled directly instead of through the (k, nv) products of the generic formula."""
+    diagonal, so it is the diagonal ``Objective`` instead of the (k, nv) products of the generic formula."""
     w = weight if np.ndim(weight) == 0 else np.asarray(weight)
-    H = np.zeros((nv, nv))
+    d = np.zeros(nv)
     c = np.zeros(nv)
     c[indices] = gain * w * e
-    diagonal = H.reshape(-1)[::nv + 1]  # a view: writes go to H's diagonal
-    diagonal[indices] = w
-    if lm_damping > 0.0:
-        diagonal += lm_damping * float(e @ (w * e))
-    return Objective(H, c)
+    d[indices] = w
+    mu = lm_damping * float(e @ (w * e)) if lm_damping > 0.0 else 0.0
+    return Objective.diagonal(d, c, mu)
 
 
 def add_to_diagonal(H: np.ndarray, value: float) -> None:
@@ -145,10 +194,7 @@ class Task(ABC):
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         """The task's term of the QP objective (see the module docstring)."""
         e, J = self.compute_error_and_jacobian(robot)
-        w = np.broadcast_to(self.weight, e.shape)
-        WJ = J * w[:, None]
-        H = J.T @ WJ
-        c = self.gain * (WJ.T @ e)
-        if self.lm_damping > 0.0:
-            add_to_diagonal(H, self.lm_damping * float(e @ (w * e)))
-        return Objective(H, c)
+        sw = np.sqrt(np.broadcast_to(self.weight, e.shape))
+        sw_e = sw * e
+        mu = self.lm_damping * float(sw_e @ sw_e) if self.lm_damping > 0.0 else 0.0
+        return Objective.least_squares(J * sw[:, None], self.gain * sw_e, mu)

@@ -17,7 +17,7 @@ from wbc.tasks.base import Objective, Task
 
 
 class DampingTask(Task):
-    """Damping task with H = diag(W) and c = 0."""
+    """Damping task with H = diag(W) and c = 0 (a diagonal ``Objective``)."""
 
     def __init__(self, robot: RobotModel, weight: float | np.ndarray = 1.0, name: str | None = None) -> None:
         name = name or "DampingTask"
@@ -37,12 +37,10 @@ class DampingTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        # The objective depends on the weight only: built once per weight, read-only, so callers may add it
-        # into their own arrays every tick but cannot alter the cached term.
+        # The diagonal term d = W, c = 0 depends on the weight only: built once per weight, read-only, so
+        # callers may add it into their own arrays every tick but cannot alter the cached term.
         if self._objective_of is not self.weight:
-            H = np.diag(np.broadcast_to(self.weight, (self.nv,)).astype(float))
-            c = np.zeros(self.nv)
-            H.setflags(write=False)
-            c.setflags(write=False)
-            self._objective, self._objective_of = Objective(H, c), self.weight
+            d = np.broadcast_to(self.weight, (self.nv,)).astype(float)
+            d.setflags(write=False)
+            self._objective, self._objective_of = Objective.diagonal(d), self.weight
         return self._objective

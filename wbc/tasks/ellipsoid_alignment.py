@@ -38,7 +38,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array, joint_weight_scale
+from wbc.tasks.base import Objective, Task, finite_array, joint_weight_scale
 
 # Rows of the hand Jacobian [a; ω] gathered for the cross products of ``_evaluate``: a (3), then [a; ω] with
 # rows rolled by one (x_{r+1}) and by two (x_{r+2}), since (x × m)_r = x_{r+1} m_{r+2} − x_{r+2} m_{r+1}
@@ -257,8 +257,5 @@ class EllipsoidAlignmentTask(Task):
         sw_axis, sw_rho = self._sw_floats
         c, rho, Jt = self._evaluate(robot, sw_axis, sw_rho)  # √W J (2, nv)
         e_axis, e_rho = sw_axis * (1.0 - c * c), sw_rho * min(rho - self.rho_target, 0.0)  # √W e
-        H = np.dot(Jt.T, Jt)
-        c = np.dot((self.gain * e_axis, self.gain * e_rho), Jt)
-        if self.lm_damping > 0.0:
-            add_to_diagonal(H, self.lm_damping * (e_axis * e_axis + e_rho * e_rho))
-        return Objective(H, c)
+        mu = self.lm_damping * (e_axis * e_axis + e_rho * e_rho)
+        return Objective.least_squares(Jt, np.array((self.gain * e_axis, self.gain * e_rho)), mu)

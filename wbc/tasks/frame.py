@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, add_to_diagonal, finite_array
+from wbc.tasks.base import Objective, Task, finite_array
 
 POSE_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
 _ROTATION_TOL = 1e-6
@@ -76,8 +76,8 @@ class PoseObjective:
 
     With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``), J_e = L·Ω·J where
     Ω (6, 6) optionally rotates J into those axes (``RelativeFrameTask``) and L = blkdiag(I₃, Jlog₃(R_err)ᵀ)
-    (module docstring). One 6×6 row transform B = √W·L·Ω, one product Ã = B J (k, nv), then H = ÃᵀÃ
-    (symmetric by construction) and c = gain·Ãᵀ(√W e): the fewest NumPy calls per tick. The buffers
+    (module docstring). One 6×6 row transform B = √W·L·Ω and one product give the rows Ã = B J (k, nv) of
+    the least-squares ``Objective`` (residual gain·√W e): the fewest NumPy calls per tick. The buffers
     belong to one task, so one instance per task.
     """
 
@@ -114,13 +114,12 @@ class PoseObjective:
             if rotation is not None:
                 L = np.dot(L, rotation)
             np.multiply(self._sw_R, L, out=self._B_R)
-        Jt = np.dot(self._B_rows, J)  # √W J_e (k, nv)
-        H = np.dot(Jt.T, Jt)
-        c = np.dot(self._gain_sw * self._e_rows, Jt)
+        mu = 0.0
         if task.lm_damping > 0.0:
             sw_e = sw * self._e_rows
-            add_to_diagonal(H, task.lm_damping * float(np.dot(sw_e, sw_e)))
-        return Objective(H, c)
+            mu = task.lm_damping * float(np.dot(sw_e, sw_e))
+        # fresh arrays: the term stays valid after this task's next evaluation
+        return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu)
 
 
 def row_weights(position_weight: float | np.ndarray, orientation_weight: float | np.ndarray, rows: slice,

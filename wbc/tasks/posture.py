@@ -14,7 +14,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array, selection_objective
+from wbc.tasks.base import Objective, Task, finite_array
 
 
 class PostureTask(Task):
@@ -42,7 +42,8 @@ class PostureTask(Task):
         self.nv = robot.nv
         self._J = np.eye(robot.nv)[self.indices]
         self._J.setflags(write=False)
-        self._H_of: float | np.ndarray | None = None  # the weight the cached H was built for
+        self._d_of: float | np.ndarray | None = None  # the weight and gain the cached diagonal was built for
+        self._gain_d_of: float | None = None
         self.q_target = robot.q_home.copy()
         if target is not None:
             self.set_target(target)
@@ -62,14 +63,15 @@ class PostureTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        e = robot.q[self.indices] - self.q_target[self.indices]
-        if self.lm_damping > 0.0:  # μ = lm·‖√W e‖² moves H every tick
-            return selection_objective(self.nv, self.indices, e, self.weight, self.gain, self.lm_damping)
-        # Without LM damping H = diag(W on S) depends on the weight only: built once per weight, read-only.
-        if self._H_of is not self.weight:
-            self._H = selection_objective(self.nv, self.indices, e, self.weight, 0.0, 0.0).H
-            self._H.setflags(write=False)
-            self._H_of = self.weight
-        c = np.zeros(self.nv)
-        c[self.indices] = self.gain * self.weight * e
-        return Objective(self._H, c)
+        # The diagonal term: d = W on S (0 elsewhere) and c = gain·W·e, taken as gain·d ∘ (q − q*) over all
+        # joints (the unselected entries are 0·finite), built once per weight and gain.
+        if self._d_of is not self.weight or self._gain_d_of != self.gain:
+            d = np.zeros(self.nv)
+            d[self.indices] = self.weight
+            gain_d = self.gain * d
+            d.setflags(write=False)
+            self._d, self._gain_d, self._d_of, self._gain_d_of = d, gain_d, self.weight, self.gain
+        c = np.subtract(robot.q, self.q_target)
+        mu = self.lm_damping * float(np.dot(c, self._d * c)) if self.lm_damping > 0.0 else 0.0
+        np.multiply(self._gain_d, c, out=c)
+        return Objective.diagonal(self._d, c, mu)
