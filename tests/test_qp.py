@@ -62,6 +62,31 @@ def test_merge_bounds_prefers_lower_priorities_and_is_never_empty():
     assert np.all(lb <= ub)
 
 
+def test_merge_bounds_of_many_boxes_matches_the_box_by_box_rule():
+    """Random boxes, some disjoint from the others (at any position in the priority order), against the rule
+    applied one box at a time: intersect, or collapse to the nearest point of the intersection so far."""
+    rng = np.random.default_rng(9)
+    out = (np.empty(5), np.empty(5))
+    for _ in range(200):
+        boxes = []
+        for priority in rng.permutation(int(rng.integers(1, 5))):
+            centre, half = rng.uniform(-1, 1, 5), rng.uniform(0, 0.6, 5)
+            boxes.append(Bounds(centre - half, centre + half, priority=int(priority)))
+        lo, hi = None, None
+        for b in sorted(boxes, key=lambda b: b.priority):
+            if lo is None:
+                lo, hi = b.lower.copy(), b.upper.copy()
+                continue
+            for i in range(5):
+                if b.lower[i] > hi[i] or b.upper[i] < lo[i]:
+                    lo[i] = hi[i] = hi[i] if b.lower[i] > hi[i] else lo[i]
+                else:
+                    lo[i], hi[i] = max(lo[i], b.lower[i]), min(hi[i], b.upper[i])
+        lb, ub = merge_bounds(boxes, 5, out=out)
+        np.testing.assert_array_equal(lb, lo)
+        np.testing.assert_array_equal(ub, hi)
+
+
 class Target(Task):
     """‖Δq − t‖²: a minimal task for the QP tests."""
 
@@ -114,6 +139,31 @@ def test_infeasible_problem_is_reported_not_raised(solver):
     relaxed = qp.solve()
     assert relaxed.ok and relaxed.x[0] == pytest.approx(-0.1, abs=1e-6)  # the least violation the box allows
     assert "soft rows" in relaxed.status
+
+
+class RowsOnly(Constraint):
+    def __init__(self):
+        super().__init__()
+        self.ineq = self.eq = None
+
+    def compute_qp_inequalities(self, robot, dt):
+        return self.ineq
+
+    def compute_qp_equalities(self, robot, dt):
+        return self.eq
+
+
+def test_row_bounds_follow_the_row_counts_across_builds():
+    """The inequality rows' lower bounds are -INF and the equalities' l = u = b, whatever the past builds."""
+    qp, con = QP(2), RowsOnly()
+    rng = np.random.default_rng(10)
+    for m_in, m_eq in ((3, 1), (5, 0), (2, 2), (4, 0), (1, 0), (4, 1), (20, 3), (4, 0)):
+        con.ineq = Rows(rng.standard_normal((m_in, 2)), np.ones(m_in))
+        con.eq = Rows(rng.standard_normal((m_eq, 2)), rng.standard_normal(m_eq)) if m_eq else None
+        qp.build(None, [Target(np.zeros(2))], [con], 0.01)
+        np.testing.assert_array_equal(qp._lo[:m_in], -INF)
+        np.testing.assert_array_equal(qp._lo[m_in:m_in + m_eq], qp.b)
+        np.testing.assert_array_equal(qp.h, np.ones(m_in))
 
 
 def test_relax_bounds_drops_only_relaxable_boxes():

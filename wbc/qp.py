@@ -197,15 +197,20 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.nd
         lb.fill(-np.inf)
         ub.fill(np.inf)
         return lb, ub
-    ordered = sorted(bounds, key=_priority) if len(bounds) > 1 else bounds
-    lb[:], ub[:] = ordered[0].lower, ordered[0].upper
-    # Intersected in place; a disjoint box (rare: a start outside the limits) needs the intersection before
-    # it, so it restarts the merge on the general path.
-    for b in ordered[1:]:
+    if len(bounds) == 1:
+        lb[:], ub[:] = bounds[0].lower, bounds[0].upper
+        return lb, ub
+    ordered = sorted(bounds, key=_priority)
+    # Intersected in place, the first two boxes straight into (lb, ub). lb only rises and ub only falls, so a
+    # box disjoint from the intersection before it (rare: a start outside the limits) leaves lb > ub at the
+    # end: one check for all boxes, then the general path restarts the merge.
+    np.maximum(ordered[0].lower, ordered[1].lower, out=lb)
+    np.minimum(ordered[0].upper, ordered[1].upper, out=ub)
+    for b in ordered[2:]:
         np.maximum(lb, b.lower, out=lb)
         np.minimum(ub, b.upper, out=ub)
-        if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
-            return _merge_disjoint(ordered, lb, ub)
+    if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
+        return _merge_disjoint(ordered, lb, ub)
     return lb, ub
 
 
@@ -273,6 +278,7 @@ class QP:
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
         self._lb_solver, self._ub_solver = np.full(nv, -INF), np.full(nv, INF)
         self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
+        self._lo_unbounded = 0  # lo[:_lo_unbounded] = -INF: the rows' lower bounds that need no rewrite
         self.m_in = self.m_eq = 0
         self._relax: str | None = None
         self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
@@ -423,6 +429,7 @@ class QP:
         if m > self._up.size:
             cap = max(m, 2 * self._up.size)
             self._C, self._lo, self._up = np.zeros((cap, self.nv)), np.zeros(cap), np.zeros(cap)
+            self._lo_unbounded = 0
         C, lo, up = self._C, self._lo, self._up
         k = 0
         for r in ineq:
@@ -431,7 +438,8 @@ class QP:
             up[k:k + n] = r.vector
             k += n
         self._ineq = ineq  # their labels are only read by diagnostics (``labels``)
-        lo[:m_in] = -INF
+        if m_in > self._lo_unbounded:  # else lo[:m_in] is -INF from a past build
+            lo[:m_in] = -INF
         if relax == "bounds":
             np.maximum(up[:m_in], 0.0, out=up[:m_in])
         for r in eq:
@@ -440,6 +448,7 @@ class QP:
             up[k:k + n] = r.vector
             lo[k:k + n] = r.vector
             k += n
+        self._lo_unbounded = m_in if eq else max(m_in, self._lo_unbounded)
         self.m_in, self.m_eq = m_in, m - m_in
 
     def solve(self) -> QPResult:
