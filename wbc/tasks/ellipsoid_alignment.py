@@ -40,9 +40,9 @@ from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Objective, Task, finite_array, joint_weight_scale
 
-# Rows of the hand Jacobian [a; ω] gathered for the cross products of ``_evaluate``: a (3), then [a; ω] with
+# Rows of the hand Jacobian [a; ω] gathered for the cross products of ``_evaluate``: a (3), then [ω; a] with
 # rows rolled by one (x_{r+1}) and by two (x_{r+2}), since (x × m)_r = x_{r+1} m_{r+2} − x_{r+2} m_{r+1}
-_CROSS_ROWS = np.array([0, 1, 2, 1, 2, 0, 4, 5, 3, 2, 0, 1, 5, 3, 4])
+_CROSS_ROWS = np.array([0, 1, 2, 4, 5, 3, 1, 2, 0, 5, 3, 4, 2, 0, 1])
 
 
 # Relative eigen-gap below which ``_eigh3`` defers to LAPACK: its cross-product eigenvectors lose
@@ -135,16 +135,15 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        # [i ≽ k; −(i ≺ k)] for chain joint i and path joint k (velocity order is path order), shape (2, 1, m, p);
-        # the sign is the one of M_i × ω̃_i = −ω̃_i × M_i. Columns off the path are zero in the hand Jacobian, so
-        # the rows are computed over the path and scattered into (2, nv) once.
-        at_or_after = self.chain_indices[:, None] >= self.path_indices[None, :]
-        self._masks = np.stack((at_or_after, -1.0 * ~at_or_after))[:, None].astype(float)
-        # flat indices into the C-ordered (6, nv) Jacobian: one ``take`` each instead of 2-D fancy indexing
+        # [−(i ≺ k), i ≽ k] for chain joint i and path joint k (velocity order is path order), 0 for k off the
+        # path, shape (2, 1, m, nv); the sign is the one of M_i × ω̃_i = −ω̃_i × M_i. Stacked with its negative:
+        # the second cross-product term enters with a minus (``_evaluate``), shape (2, 2, 1, m, nv).
+        on_path = np.isin(np.arange(self.nv), self.path_indices)[None, :]
+        at_or_after = on_path & (self.chain_indices[:, None] >= np.arange(self.nv)[None, :])
+        masks = np.stack((-1.0 * (on_path & ~at_or_after), 1.0 * at_or_after))[:, None]
+        self._masks = np.stack((masks, -masks))
+        # flat indices into the C-ordered (6, nv) Jacobian: one ``take`` instead of 2-D fancy indexing
         self._chain_gather = _CROSS_ROWS[:, None] * self.nv + self.chain_indices[None, :]  # (15, m)
-        self._path_gather = np.array([3, 4, 5, 0, 1, 2])[:, None] * self.nv + self.path_indices[None, :]  # [ω; a]
-        self._scatter = np.zeros((self.path_indices.size, self.nv))  # rows over the path → rows over all joints
-        self._scatter[np.arange(self.path_indices.size), self.path_indices] = 1.0
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
@@ -186,13 +185,12 @@ class EllipsoidAlignmentTask(Task):
         With M = S J̃_v (3, m) and the cross-product Hessian of method.md 8 this is, for every joint k,
             ⟨H̃_k, M⟩ = ω_k · Σ_{i ≽ k} (ã_i × M_i) + a_k · Σ_{i ≺ k} (M_i × ω̃_i)
         (ã_i, ω̃_i the chain's scaled columns; ω_k, a_k the hand Jacobian's, zero off the path): one product
-        of the cross products with the masked [ω; a] rows, so the (p, 3, m) Hessian is never formed.
-        The products run over the path's p columns (the hand Jacobian is zero elsewhere), scattered at the end.
+        of the cross products' two terms with the masked [a; ω] rows, so the (nv, 3, m) Hessian is never formed.
         """
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         J = robot.jacobian(self.frame)
-        J_chain = J.take(self._chain_gather)  # [ã; [ã; ω̃] rolled by one; rolled by two] (15, m), a copy
+        J_chain = J.take(self._chain_gather)  # [ã; [ω̃; ã] rolled by one; rolled by two] (15, m), a copy
         if self._scale is not None:
             J_chain *= self._scale
         J_v = J_chain[:3]
@@ -225,19 +223,19 @@ class EllipsoidAlignmentTask(Task):
         rxy, rxz, ryz = st * txy, st * txz, st * tyz
         sxx, syy, szz = 2.0 * sa * yx * v1x, 2.0 * sa * yy * v1y, 2.0 * sa * yz * v1z
         pxx, pyy, pzz = st * txx - se, st * tyy - se, st * tzz - se
-        # S's rows rolled by two then by one, so that M's rows come out as the m_{r+2}, m_{r+1} of the cross
-        # products: [S_axis, S_ρ] rows (z, x, y), then rows (y, z, x)
+        # S_axis's then S_ρ's rows, each rolled by two then by one, so that M's rows come out as the m_{r+2},
+        # m_{r+1} of the cross products: rows (z, x, y), then rows (y, z, x)
         S = np.array((axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
-                      rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
                       axy, syy, ayz, axz, ayz, szz, sxx, axy, axz,
+                      rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
                       rxy, pyy, ryz, rxz, ryz, pzz, pxx, rxy, rxz)).reshape(12, 3)
-        M = np.dot(S, J_v).reshape(2, 2, 1, 3, -1)  # [rolled by two, rolled by one] × [M_axis, M_ρ]
-        J_rolled = J_chain[3:].reshape(2, 1, 2, 3, -1)  # [rolled by one, rolled by two] × [ã, ω̃]
-        # Z[n, x] = x × M_n (3, m) for x ∈ {ã, ω̃}, every pair (n, x) in one broadcast
-        Z = J_rolled[0] * M[0] - J_rolled[1] * M[1]  # (n, x, 3, m)
-        # ⟨H̃_k, M_n⟩ = Σ over the chain of Z[n, ã]·(ω_k where i ≽ k) − Z[n, ω̃]·(a_k where i ≺ k), over the path
-        weights = self._masks * J.take(self._path_gather).reshape(2, 3, 1, -1)  # (x, 3, m, p)
-        rows = np.dot(np.dot(Z.reshape(2, -1), weights.reshape(Z[0].size, -1)), self._scatter)
+        M = np.dot(S, J_v).reshape(2, 2, 1, 3, -1)  # [M_axis, M_ρ] × [rolled by two, rolled by one]
+        # P[n, t, x] = x_{r+1} m_{r+2} (t = 0) and x_{r+2} m_{r+1} (t = 1) for x ∈ {ω̃, ã}: x × M_n = P[n, 0] − P[n, 1]
+        P = J_chain[3:].reshape(2, 2, 3, -1) * M  # (n, t, x, 3, m)
+        # ⟨H̃_k, M_n⟩ = Σ over the chain of (x × M_n)·(ω_k where i ≽ k for x = ã; −a_k where i ≺ k for x = ω̃);
+        # the masks carry the sign of t, so one product contracts over (t, x, row, i)
+        weights = self._masks * J.reshape(2, 3, 1, -1)  # (t, x, 3, m, nv), x = ω̃ with a and ã with ω
+        rows = np.dot(P.reshape(2, -1), weights.reshape(-1, self.nv))
         return abs(cos1), rho, rows
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
