@@ -166,6 +166,24 @@ def test_row_bounds_follow_the_row_counts_across_builds():
         np.testing.assert_array_equal(qp.h, np.ones(m_in))
 
 
+class Metric(Constraint):
+    def __init__(self, w):
+        super().__init__()
+        self.w = w
+
+    def compute_metric(self, robot, dt):
+        return self.w
+
+
+def test_metric_weights_the_regulariser_and_resets_when_no_constraint_weights():
+    qp = QP(2, regularization=1e-3, metric_cap=100.0)
+    for constraints, metric in (([], [1.0, 1.0]), ([Metric(np.array([3.0, 1e3]))], [3.0, 100.0]), ([], [1.0, 1.0]),
+                                ([Metric(np.array([2.0, 1.0])), Metric(np.array([2.0, 4.0]))], [4.0, 4.0])):
+        qp.build(None, [Target(np.zeros(2))], constraints, 0.01)
+        np.testing.assert_array_equal(qp.metric, metric)
+        np.testing.assert_allclose(np.diag(qp.H), 1.0 + 1e-3 * np.array(metric), rtol=1e-15)
+
+
 def test_relax_bounds_drops_only_relaxable_boxes():
     qp = QP(2)
     keep = Box(np.full(2, -0.1), np.full(2, 0.1))

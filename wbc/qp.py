@@ -275,6 +275,7 @@ class QP:
         self.H = np.zeros((nv, nv))
         self.c = np.zeros(nv)
         self.metric = np.ones(nv)
+        self._unit_metric = True  # metric holds ones: an unweighted build need not refill it
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
         self._lb_solver, self._ub_solver = np.full(nv, -INF), np.full(nv, INF)
         self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
@@ -405,13 +406,16 @@ class QP:
                 if rows is not None and rows.vector.size:
                     eq.append(rows)
         if weighted:
+            self._unit_metric = False
             np.minimum(metric, self.metric_cap, out=metric)
             np.multiply(metric, self.regularization, out=self._scratch)
             if mu:
                 np.add(self._scratch, mu, out=self._scratch)
             np.add(diag, self._scratch, out=diag)
         else:  # all ones: the regulariser is ε on the diagonal
-            metric.fill(1.0)
+            if not self._unit_metric:
+                metric.fill(1.0)
+                self._unit_metric = True
             np.add(diag, self.regularization + mu, out=diag)
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
         np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
