@@ -163,34 +163,38 @@ def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:
 class DistanceQuery:
     """Result of ``Scene.query`` for P = len(``Scene.pairs``) pairs, nv joints.
 
-    active (K,): indices of the pairs within the cutoff, each once, in MuJoCo's pair order. Compact rows, row
-    r for pair active[r]: active_distance (K,) signed distance in metres (negative when penetrating);
-    active_points (K, 6) world witness points p_a on geom a (robot, columns 0:3) and p_b on geom b (obstacle
-    or other robot link, 3:6); active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving b away
-    from a increases d; active_jacobian (K, nv) ∂d/∂q = −normalᵀ(J_a − J_b). ``distance`` (P,),
+    active (K,): indices of the pairs within the cutoff, each once, in MuJoCo's pair order (when a pair reported
+    several contacts: ascending, the pairs whose geoms MuJoCo orders (b, a) after the others; see the contact
+    codes of ``Scene``).
+    Compact rows, row r for pair active[r]: active_distance (K,) signed distance in metres (negative when
+    penetrating); active_points (K, 6) world witness points p_a on geom a (robot, columns 0:3) and p_b on geom
+    b (obstacle or other robot link, 3:6); active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving
+    b away from a increases d; active_jacobian (K, nv) ∂d/∂q = −normalᵀ(J_a − J_b). ``distance`` (P,),
     ``witness_a``, ``witness_b``, ``normal`` (P, 3) and ``jacobian`` (P, nv) are the same per pair, built on
-    first access: +inf and zeros
-    outside the cutoff. Fresh arrays each query, so a result can be kept across ticks.
+    first access: +inf and zeros outside the cutoff. Fresh arrays each query, so a result can be kept across
+    ticks.
     """
 
     active: np.ndarray
     active_distance: np.ndarray
     active_jacobian: np.ndarray
     n_pairs: int
-    # behind the points and normals, built on first access: the contacts' midpoints (K, 3), their normals
-    # (K, 3) and the signs (K,) that orient them from geom a to geom b
-    _mid: np.ndarray = field(repr=False)
-    _normal: np.ndarray = field(repr=False)
-    _sign: np.ndarray = field(repr=False)
+    # behind the points and normals, built on first access: each active contact's column [n; p ⊗ n; p]
+    # (15, K) with n its normal (from its geom 1 to its geom 2) and p its midpoint, and its code (K,) in
+    # ``Scene``: below n_pairs when geom 1 is geom a, so that n points from a to b
+    _contacts: np.ndarray = field(repr=False)
+    _code: np.ndarray = field(repr=False)
 
     @cached_property
     def active_normal(self) -> np.ndarray:
-        return self._normal * self._sign[:, None]
+        sign = np.where(self._code < self.n_pairs, 1.0, -1.0)
+        return np.multiply(self._contacts[:3].T, sign[:, None], order="C")
 
     @cached_property
     def active_points(self) -> np.ndarray:
+        mid = self._contacts[12:].T
         half = self.active_normal * (0.5 * self.active_distance[:, None])  # p_a = mid − ½d·n, p_b = mid + ½d·n
-        return np.hstack((self._mid - half, self._mid + half))
+        return np.hstack((mid - half, mid + half))
 
     def _full(self, rows: np.ndarray, fill: float = 0.0) -> np.ndarray:
         out = np.full((self.n_pairs, *rows.shape[1:]), fill)
@@ -274,11 +278,12 @@ class Scene:
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
         # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
         P = len(self.pairs)
-        self._code_of = np.full((m.ngeom, m.ngeom), 2 * P, dtype=int)
-        self._code_of[self._geom_a, self._geom_b] = np.arange(P)
-        self._code_of[self._geom_b, self._geom_a] = np.arange(P, 2 * P)
+        code_of = np.full((m.ngeom, m.ngeom), 2 * P, dtype=int)
+        code_of[self._geom_a, self._geom_b] = np.arange(P)
+        code_of[self._geom_b, self._geom_a] = np.arange(P, 2 * P)
+        self._code_flat = code_of.reshape(-1)  # read at geom_1·ngeom + geom_2 (one take, no 2-D fancy index)
+        self._geom_stride = np.array([m.ngeom, 1], dtype=np.int32)
         self._code_pair = np.tile(np.arange(P), 2)
-        self._code_sign = np.repeat([1.0, -1.0], P)  # n · sign = the normal from geom a to geom b
         # Witness-point Jacobians come from Pinocchio's WORLD joint Jacobian data.J (filled by robot.update):
         # a point p on body B moves with J_p = (J_v − [p]× J_ω) restricted to the joints supporting B.
         # Row len(bodies) of the support mask is the world (no joint moves it).
@@ -311,38 +316,38 @@ class Scene:
         d.qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
-        n_pairs = len(self.pairs)
         if d.ncon == 0:
-            return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)), n_pairs,
-                                 np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+            return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
+                                 len(self.pairs), np.zeros((15, 0)), np.zeros(0, dtype=int))
         contact = d.contact
-        geom = contact.geom
-        code = self._code_of[geom[:, 0], geom[:, 1]]
+        # (ndarray methods: the np.* wrappers and 2-D fancy indexing cost ~0.5 us more per call at these sizes)
+        code = self._code_flat.take(contact.geom.dot(self._geom_stride))
+        # Z = [n; p ⊗ n; p] (15, ncon), a column per contact with p its midpoint and n its normal (p kept for
+        # ``active_points``): by rows, each product runs along the contacts, and gathered rows cost less than
+        # a broadcast (3, 1, ncon)·(1, 3, ncon).
+        Z = np.empty((15, code.size))
+        Z[:3] = contact.frame[:, :3].T
+        Z[12:] = contact.pos.T
+        np.multiply(Z.take(_OUTER_P, axis=0), Z.take(_OUTER_N, axis=0), out=Z[3:12])
         # mj_collision runs each pair once, so a pair's contacts are consecutive; a collider may report several
-        # (box faces): keep the nearest of each.
+        # (box faces): keep the nearest of each (ties: the first), the pairs then in ascending code order.
         if np.count_nonzero(code[1:] == code[:-1]):
             order = np.lexsort((contact.dist, code))
-            first = np.ones(order.size, dtype=bool)
-            np.not_equal(code[order[1:]], code[order[:-1]], out=first[1:])
+            code = code.take(order)
+            first = np.empty(code.size, dtype=bool)
+            first[0] = True
+            np.not_equal(code[1:], code[:-1], out=first[1:])
             select = order[first]
-            code = code[select]
+            code = code[first]
+            Z = Z.take(select, axis=1)
+            dist = contact.dist[select]
         else:
-            select = slice(None)
-        K = code.size
-        # Z = [n, p ⊗ n] (K, 12) with p the contact midpoint, and M = L J = [J_v; E J_ω] (12, nv) with
-        # (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: −(Z M)·support = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω,
-        # the distance Jacobian, in two products.
-        Z = np.empty((K, 4, 3))
-        normal = Z[:, 0]
-        normal[...] = contact.frame[select, :3]
-        mid = contact.pos[select]
-        if K == d.ncon:
-            mid = mid.copy()  # a view until now: the query's arrays outlive the next mj_collision
-        np.multiply(mid[:, :, None], normal[:, None, :], out=Z[:, 1:])
-        jacobian = np.dot(Z.reshape(K, 12), np.dot(_POINT_ROWS, self.robot.data.J))
-        jacobian *= self._code_support[code]
-        return DistanceQuery(self._code_pair[code], contact.dist[select], jacobian, n_pairs, mid, normal,
-                             self._code_sign[code])
+            dist = contact.dist.copy()  # a view of MuJoCo's buffer: the query's arrays outlive the next call
+        # M = L J = [J_v; E J_ω] (12, nv), with (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: −(Zᵀ M)·support
+        # = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω, the distance Jacobian, in two products.
+        jacobian = Z[:12].T.dot(_POINT_ROWS.dot(self.robot.data.J))
+        jacobian *= self._code_support.take(code, axis=0)
+        return DistanceQuery(self._code_pair[code], dist, jacobian, len(self.pairs), Z, code)
 
 
 # L (12, 6) = blkdiag(I₃, E) with E (9, 3), E[3j + k, i] = ε_ijk, so that (p ⊗ n).reshape(9) · E = p × n.
@@ -350,3 +355,5 @@ _POINT_ROWS = np.zeros((12, 6))
 _POINT_ROWS[:3, :3] = np.eye(3)
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _POINT_ROWS[3 + 3 * _j + _k, 3 + _i], _POINT_ROWS[3 + 3 * _k + _j, 3 + _i] = 1.0, -1.0
+# Rows of Z = [n; p ⊗ n; p] whose products p_j n_k fill its row 3 + 3j + k.
+_OUTER_P, _OUTER_N = 12 + np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3)
