@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from wbc.analysis.penalties import motion_obstacle_weights, obstacle_potential_gradient
+from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
 from wbc.constraints.obstacles import ObstacleConstraint
 from wbc.errors import ConfigError
-from wbc.obstacles import Obstacle, Scene
+from wbc.obstacles import Obstacle, Scene, load_obstacles
 
 DT = 0.01
+TABLE = Path(__file__).resolve().parents[2] / "scenarios" / "obstacles" / "table.toml"
 
 
 @pytest.fixture(scope="module")
@@ -44,16 +47,61 @@ def test_brake_cap_and_lag_margin_only_tighten(robot, scene):
         assert tight.vector[tight.labels.index(lab)] <= loose.vector[loose.labels.index(lab)] + 1e-15
 
 
-def test_metric_is_the_motion_based_obstacle_weight(robot, scene):
-    con = ObstacleConstraint(scene, self_collision=False)
+@pytest.mark.parametrize("penalty", [PenaltyParameters(), PenaltyParameters(rho=3.0, d_min=0.01),
+                                     PenaltyParameters(alpha=10.0, beta=2.0)])
+def test_metric_is_the_motion_based_obstacle_weight(robot, scene, penalty):
+    con = ObstacleConstraint(scene, self_collision=False, penalty=penalty)
     robot.update(robot.q_home)
     step = np.random.default_rng(0).normal(size=robot.nv)
     con.observe(step)
     query = scene.query(robot.q_home)
     active = np.intersect1d(query.active, scene.obstacle_pairs)
-    grad = obstacle_potential_gradient(query.distance[active], query.jacobian[active])
-    np.testing.assert_allclose(con.compute_metric(robot, DT), motion_obstacle_weights(grad, step))
+    grad = obstacle_potential_gradient(query.distance[active], query.jacobian[active], penalty.rho, penalty.alpha,
+                                       penalty.beta, penalty.d_min)
+    np.testing.assert_allclose(con.compute_metric(robot, DT), motion_obstacle_weights(grad, step), rtol=1e-12)
     assert con.minimum_distance(robot) == pytest.approx(query.distance[active].min())
+
+
+def docstring_rows(con: ObstacleConstraint, dist: np.ndarray, jac: np.ndarray, dt: float):
+    """The module docstring's damper and brake cap written out directly (h = min(brake, damper) inside d_i,
+    the brake outside): the kept rows' mask and their h."""
+    lim = con.scene.robot.limits
+    d_stop, gap_i = con.d_s + con.lag_margin, con.d_i - con.d_s - con.lag_margin
+    speed = np.abs(jac)
+    a = np.minimum(speed @ (con.capacity_share * lim.acceleration), con.deceleration) * dt**2
+    xi = np.minimum(np.sqrt(np.maximum(a, 1e-12) * gap_i), con.gain * dt)
+    a_b = xi**2 / (2 * gap_i)
+    gap = np.maximum(dist - d_stop, 0.0)
+    B = 1 + a_b / (2 * con.jerk * dt**3)
+    brake = 2 * gap / (B + np.sqrt(B**2 + 2 * gap / a_b))  # u²/(2a_b) + B·u = gap
+    inside = dist < con.d_i
+    h = np.where(inside, np.minimum(brake, xi * (dist - d_stop) / gap_i), brake)
+    keep = (h < speed @ (lim.velocity * dt)) & (inside | (h < con.max_approach_speed * dt))
+    return keep, h
+
+
+@pytest.mark.parametrize("params", [{}, {"lag_margin": 0.0, "gain": 3.0, "capacity_share": 1.0},
+                                    {"influence_distance": 0.25, "stop_distance": 0.0, "gain": 0.05},
+                                    {"deceleration": 1e-4, "max_approach_speed": 0.05, "jerk": 0.5}])
+def test_rows_follow_the_docstring_inside_and_outside_the_influence_distance(robot, params):
+    scene = Scene(robot, load_obstacles(TABLE))
+    con = ObstacleConstraint(scene, **params)
+    rng = np.random.default_rng(4)
+    q, outside = robot.q_home.copy(), 0
+    for _ in range(60):
+        q = np.clip(q + 0.05 * rng.standard_normal(q.size), robot.limits.q_min, robot.limits.q_max)
+        q[:3] = np.clip(q[:3], -0.2, 0.2)
+        robot.update(q)
+        rows = con.compute_qp_inequalities(robot, DT)
+        query = scene.query(q)
+        keep, h = docstring_rows(con, query.active_distance, query.active_jacobian, DT)
+        labels = [f"{a}|{b}" for a, b in (scene.pairs[k] for k in query.active[keep])]
+        assert (rows.labels if rows else ()) == tuple(labels)
+        if rows:
+            np.testing.assert_allclose(rows.vector, h[keep], rtol=1e-12, atol=1e-18)
+            np.testing.assert_array_equal(rows.matrix, -query.active_jacobian[keep])
+            outside += int(np.count_nonzero(query.active_distance[keep] >= con.d_i))
+    assert outside > 0  # the brake-only rows were exercised
 
 
 def test_bad_distances_name_the_field(scene):

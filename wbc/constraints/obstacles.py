@@ -34,6 +34,8 @@ potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wbc.analysis.penalties import D_EFF_MIN, WEIGHT_CAP, PenaltyParameters
@@ -96,9 +98,9 @@ class ObstacleConstraint(Constraint):
         self._v_max = scene.robot.limits.velocity
         self._a_max = scene.robot.limits.acceleration
         self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)  # gathered by index
-        self._rows = np.zeros((max(self.pairs.size, 1), scene.robot.nv))
-        self._h = np.zeros(max(self.pairs.size, 1))
         self._dt = None
+        self._zero = np.array(0.0)
+        self._metric_penalty: PenaltyParameters | None = None
 
     def distances(self, robot: RobotModel):
         """This tick's ``DistanceQuery`` (one scene query per configuration, shared with the metric)."""
@@ -118,11 +120,23 @@ class ObstacleConstraint(Constraint):
         return query.active[mine], query.active_distance[mine], query.active_jacobian[mine]
 
     def _set_dt(self, dt: float) -> None:
-        self._gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
+        # Constants that meet arrays are 0-d arrays: a Python float operand costs a conversion per ufunc call.
+        gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
+        self._gap_i = np.array(gap_i)
+        self._d_stop = np.array(self.d_s + self.lag_margin)
+        self._d_i0 = np.array(self.d_i)
         self._a_dt2 = self._a_max * (self.capacity_share * dt * dt)  # the share of each joint's box, per tick²
-        self._a_top = self.deceleration * dt * dt
-        self._jerk_term = 1.0 / (self.jerk * dt**3)  # a_b/(2 j dt³) = (a_b/2)·_jerk_term
+        self._a_floor = np.array(1e-12)
+        # ξ·dt = min(gain·dt, √(min(a, deceleration·dt²)·(d_i − d_stop))): √ and rounding are monotone, so the
+        # deceleration's cap is taken after the root, in one constant with gain·dt (the same floats).
+        self._xi_cap = np.array(min(math.sqrt(max(self.deceleration * dt * dt, 1e-12) * gap_i), self.gain * dt))
+        # The brake root in halves (powers of two: the same floats), with 2a_b = ξ²/(d_i − d_stop):
+        # B/2 = 2a_b·1/(8 j dt³) + ½ and brake = gap/(B/2 + √((B/2)² + gap/(2a_b))).
+        self._inv_gap = np.array(1.0 / gap_i)
+        self._jerk_eighth = np.array(0.125 / (self.jerk * dt**3))
+        self._half = np.array(0.5)
         self._v_dt = self._v_max * dt
+        self._max_step = np.array(self.max_approach_speed * dt)
         self._dt = dt
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
@@ -131,47 +145,46 @@ class ObstacleConstraint(Constraint):
             return None
         if dt != self._dt:
             self._set_dt(dt)
-        d_stop, gap_i = self.d_s + self.lag_margin, self._gap_i
-        # a: the deceleration this row may count on, m per tick² (module docstring).
+        gap_i = self._gap_i
+        # a: the deceleration this row may count on, m per tick² (module docstring), floored above 0 so the
+        # brake root stays finite (a pair no joint moves gets no row: h ≥ fastest = 0).
         speed = np.abs(jac)
-        a = speed @ self._a_dt2
-        # (floored above 0 so the brake root stays finite; a pair no joint moves gets no row: h ≥ fastest = 0)
-        np.minimum(a, self._a_top, out=a)  # (np.clip costs several ufunc calls on short arrays)
-        np.maximum(a, 1e-12, out=a)
-        # ξ·dt = min(gain·dt, √(a·(d_i − d_stop))): following the damper asks ξ²/(d_i − d_stop) ≤ a on entry.
-        a *= gap_i
-        xi = np.sqrt(a, out=a)
-        np.minimum(xi, self.gain * dt, out=xi)
-        g = np.subtract(dist, d_stop)
-        damper = np.multiply(g, xi)
-        damper /= gap_i  # ξ·dt·(d − d_stop)/(d_i − d_stop), used inside d_i
+        xi = speed.dot(self._a_dt2)  # a (ndarray.dot: the @ operator costs ~0.3 us more)
+        np.maximum(xi, self._a_floor, out=xi)
+        # ξ·dt (``_set_dt``): following the damper asks ξ²/(d_i − d_stop) ≤ a on entry.
+        xi *= gap_i
+        np.sqrt(xi, out=xi)
+        np.minimum(xi, self._xi_cap, out=xi)
+        g = dist - self._d_stop
+        damper = g * xi
+        damper /= gap_i  # ξ·dt·(d − d_stop)/(d_i − d_stop)
         # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
-        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick² (positive root; 0 for gap ≤ 0).
-        half = np.multiply(xi, xi, out=xi)  # a_b/2 after the scaling below
-        half *= 0.25 / gap_i
-        np.maximum(g, 0.0, out=g)
-        B = np.multiply(half, self._jerk_term)
-        B += 1.0
-        root = np.divide(g, half)
-        root += B * B
+        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick² (positive root, in the halves of
+        # ``_set_dt``; 0 for gap ≤ 0).
+        two_ab = xi * xi
+        two_ab *= self._inv_gap
+        np.maximum(g, self._zero, out=g)
+        half_b = two_ab * self._jerk_eighth
+        half_b += self._half
+        root = g / two_ab
+        root += half_b * half_b
         np.sqrt(root, out=root)
-        root += B
-        g *= 2.0
-        brake = np.divide(g, root, out=g)
-        # A pair needs a row where the damper acts or where braking could bind a fast approach, and only if
-        # the velocity limits allow an approach that fast at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
-        # Inside d_i, h = min(brake, damper) (the damper is negative below d_stop: separate); outside, h = brake,
-        # kept only below the max approach step as well.
-        inside = dist < self.d_i
-        h = np.minimum(brake, damper, out=brake, where=inside)
-        fastest = speed @ self._v_dt
-        keep = ((h < fastest) & (inside | (h < self.max_approach_speed * dt))).nonzero()[0]
-        m = keep.size
-        if m == 0:
+        root += half_b
+        brake = np.divide(g, root, out=root)
+        # h = min(brake, damper): inside d_i the damper acts (negative below d_stop: separate); outside d_i this
+        # is the brake, the damper there being larger (at d_i the brake step is below ξ·dt, and beyond it the
+        # brake step, concave in d, grows slower than the linear damper).
+        h = np.minimum(brake, damper, out=brake)
+        # A pair needs a row where the damper acts or where braking could bind a fast approach (outside d_i,
+        # kept only below the max approach step), and only if the velocity limits allow an approach that fast
+        # at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
+        fastest = speed.dot(self._v_dt)
+        keep = ((h < fastest) & ((dist < self._d_i0) | (h < self._max_step))).nonzero()[0]
+        if keep.size == 0:
             return None
-        np.negative(jac[keep], out=self._rows[:m])
-        np.take(h, keep, out=self._h[:m])
-        return Rows(self._rows[:m], self._h[:m], tuple(self._labels[active[keep]].tolist()))
+        rows = jac.take(keep, axis=0)
+        np.negative(rows, out=rows)
+        return Rows(rows, h.take(keep), tuple(self._labels[active.take(keep)].tolist()))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
@@ -183,23 +196,36 @@ class ObstacleConstraint(Constraint):
         if dist.size == 0:
             return None
         p = self.penalty
-        d_eff = np.maximum(dist - p.d_min, D_EFF_MIN)
-        # f′ = −ρ e^{−α d} d^{−β} (α + β/d); −ρ is applied to the (nv,) gradient.
-        inv = np.divide(1.0, d_eff)
-        fprime = np.multiply(d_eff, -p.alpha)
+        if p is not self._metric_penalty:  # its constants as 0-d arrays (see ``_set_dt``), per parameter set
+            self._metric_penalty = p
+            self._metric_constants = tuple(np.array(c) for c in (p.d_min, D_EFF_MIN, -p.alpha, p.alpha, -1.0, 1.0,
+                                                                  WEIGHT_CAP))
+        d_min, d_eff_min, minus_alpha, alpha, minus_one, one, cap = self._metric_constants
+        d_eff = np.maximum(dist - d_min if p.d_min else dist, d_eff_min)
+        # f′ = −ρ e^{−α d} d^{−β} (α + β/d)
+        fprime = np.multiply(d_eff, minus_alpha)
         np.exp(fprime, out=fprime)
-        fprime *= inv if p.beta == 1.0 else inv**p.beta
-        if p.beta != 1.0:
+        if p.beta == 1.0:  # the sign of −ρ rides on −1/d (exact), ρ on the gradient
+            inv = np.divide(minus_one, d_eff)
+            fprime *= inv
+            np.subtract(alpha, inv, out=inv)  # α + 1/d
+            fprime *= inv
+            grad = fprime.dot(jac)  # (ndarray.dot: the @ operator costs ~0.3 us more)
+            if p.rho != 1.0:
+                grad *= p.rho
+        else:
+            inv = np.divide(one, d_eff)
+            fprime *= inv**p.beta
             inv *= p.beta
-        inv += p.alpha
-        fprime *= inv
-        grad = fprime @ jac
-        grad *= -p.rho
+            inv += alpha
+            fprime *= inv
+            grad = fprime.dot(jac)
+            grad *= -p.rho
         weight = np.abs(grad)
-        weight += 1.0
-        np.minimum(weight, WEIGHT_CAP, out=weight)
+        weight += one
+        np.minimum(weight, cap, out=weight)
         if self._last_step is not None:
-            weight[self._last_step * grad < 0.0] = 1.0  # this joint's last motion lowered the potential
+            weight[self._last_step * grad < self._zero] = 1.0  # this joint's last motion lowered the potential
         return weight
 
     def minimum_distance(self, robot: RobotModel) -> float:
