@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 import pytest
 
@@ -65,3 +67,34 @@ def test_bad_parameters_name_the_field(robot):
         JointLimitConstraint(robot, margin=-1.0)
     with pytest.raises(ConfigError, match="braking"):
         JointLimitConstraint(robot, braking=0.0)
+
+
+def test_a_gap_in_the_bounded_joints_changes_no_joint_bound(robot):
+    """Bounded joints that are not one contiguous block (read and written by index, not by slice) get the
+    same bounds and weights as in the contiguous case; the unbounded joint stays free."""
+    free = robot.indices(["left_elbow_pitch"])[0]
+    lim = robot.limits
+    q_min, q_max = lim.q_min.copy(), lim.q_max.copy()
+    q_min[free], q_max[free] = -np.inf, np.inf
+    gapped = types.SimpleNamespace(nv=robot.nv, q=None, limits=types.SimpleNamespace(
+        q_min=q_min, q_max=q_max, acceleration=lim.acceleration, jerk=lim.jerk))
+    whole, split = JointLimitConstraint(robot), JointLimitConstraint(gapped)
+    assert whole._contiguous and not split._contiguous
+    other = np.setdiff1d(whole.index, [free])
+    rng = np.random.default_rng(2)
+    for k in range(20):
+        q = random_q(robot, rng, margin=0.001)
+        if k % 5 == 0:  # beyond a limit: the way back
+            q[other[k % other.size]] = q_max[other[k % other.size]] + 0.05
+        robot.update(q)
+        gapped.q = robot.q
+        b_whole, b_split = whole.compute_bounds(robot, DT), split.compute_bounds(gapped, DT)
+        np.testing.assert_array_equal(b_split.upper[other], b_whole.upper[other])
+        np.testing.assert_array_equal(b_split.lower[other], b_whole.lower[other])
+        assert b_split.upper[free] == np.inf and b_split.lower[free] == -np.inf
+        w_whole, w_split = whole.compute_metric(robot, DT), split.compute_metric(gapped, DT)
+        np.testing.assert_array_equal(w_split[other], w_whole[other])
+        assert w_split[free] == 1.0
+        step = rng.normal(size=robot.nv) * 1e-3
+        whole.observe(step)
+        split.observe(step)

@@ -70,80 +70,95 @@ class JointLimitConstraint(Constraint):
         # A contiguous index is read and written through a slice: views, no fancy-index copies.
         self._contiguous = n > 0 and self.index[-1] - self.index[0] == n - 1
         self._sel = slice(int(self.index[0]), int(self.index[-1]) + 1) if self._contiguous else self.index
-        # Work buffers of the stacked sides, (2n,), reused every tick.
-        self._room, self._inside, self._B, self._D = (np.empty(2 * n) for _ in range(4))
+        # Work buffers of the stacked sides, (2n,), reused every tick; constants as arrays (a Python float
+        # operand costs a conversion per ufunc call).
+        self._room, self._B, self._D = (np.empty(2 * n) for _ in range(3))
+        self._room_hi, self._room_lo = self._room[:n], self._room[n:]
         self._step, self._t1 = np.empty(2 * n), np.empty(2 * n)
-        self._change = np.empty(2 * n)  # the positive part of [s₁ − s₀; s₀ − s₁] on the bounded joints
+        self._D2, self._step2 = self._D.reshape(2, n), self._step.reshape(2, n)
+        self._zero = np.zeros(2 * n)
+        # room ≤ _near is necessary for being beyond a limit (room is monotone in q): [hi_m − hi; lo − lo_m]
+        self._near = np.concatenate((self._hi_margin - hi, lo - self._lo_margin))
+        # The last two commanded steps of the bounded joints (``observe``) and the positive part x of their
+        # change [s₁ − s₀; s₀ − s₁], (2n,).
+        self._last, self._previous = np.zeros(n), np.zeros(n)
+        self._change = np.empty(2 * n)
+        self._change_hi, self._change_lo = self._change[:n], self._change[n:]
         self._mq, self._mg, self._mt, self._mw = (np.empty(n) for _ in range(4))  # metric work buffers
+        self._hi2, self._cap, self._one, self._zero_n = 2.0 * hi, np.full(n, WEIGHT_CAP), np.ones(n), np.zeros(n)
         self._away = np.empty(n, dtype=bool)
         self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
         self.weighting = weighting
         self.reset()
-        self._lower = np.full(robot.nv, -np.inf)
-        self._upper = np.full(robot.nv, np.inf)
+        # [upper; lower] (2, nv), rewritten in place: the box of the bounded joints is one (2, n) view.
+        self._box = np.array([np.full(robot.nv, np.inf), np.full(robot.nv, -np.inf)])
+        self._upper, self._lower = self._box
+        self._box_sel = self._box[:, self._sel] if self._contiguous else None
+        self._lower_sel = self._box_sel[1] if self._contiguous else self._step2[1]
         self._metric = np.ones(robot.nv)
+        self._metric_sel = self._metric[self._sel] if self._contiguous else self._mw
         self._bounds = Bounds(self._lower, self._upper, priority=POSITION_PRIORITY)  # the buffers, rewritten
 
     def _set_dt(self, dt: float) -> None:
         self._dt = dt
-        self._B0 = 1.0 + self._half_a / (self._j * dt)  # B at zero acceleration
+        # B/2 of the brakeable step below (exact halves: powers of two), at zero acceleration and its slope
+        # ∂(B/2)/∂x with x = a₀⁺·dt², the positive step change
+        self._B0_half = 0.5 * (1.0 + self._half_a / (self._j * dt))
         dt2 = dt * dt
-        self._Bx = 1.0 / (self._j * dt * dt2)  # ∂B/∂x with x = a₀⁺·dt², the positive step change
+        self._Bx_half = 0.5 * (1.0 / (self._j * dt * dt2))
         # The D reduction, gained·((a_b/2 + a₀⁺)/j + gained/a_b) with gained = (a₀⁺)²/(2j), as a polynomial
         # x²·(p₂ + p₃x + p₄x²) in x (Horner: 6 array operations instead of 11).
         inv_2j = self._inv_2j
         self._p2 = inv_2j * self._half_a * self._inv_j / dt2**2
         self._p3 = inv_2j * self._inv_j / dt2**3
         self._p4 = inv_2j * inv_2j * self._inv_a / dt2**4
-        self._k = 2.0 / (self._a * dt2)
+        self._k_quarter = 0.25 * (2.0 / (self._a * dt2))
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
         if dt != self._dt:
             self._set_dt(dt)
-        n = self.index.size
         q = robot.q[self._sel]
-        room, inside, B, D = self._room, self._inside, self._B, self._D
-        np.subtract(self._hi_margin, q, out=room[:n])
-        np.subtract(q, self._lo_margin, out=room[n:])
-        np.maximum(room, 0.0, out=inside)
-        if self._steps is None:
-            B[:] = self._B0
-            D[:] = inside
-        else:
+        room, B, D, zero = self._room, self._B, self._D, self._zero
+        np.subtract(self._hi_margin, q, out=self._room_hi)
+        np.subtract(q, self._lo_margin, out=self._room_lo)
+        if self._observed:
             x, t = self._change, self._t1  # x: the positive part of the step change, from ``observe``
-            np.multiply(self._Bx, x, out=B)
-            np.add(self._B0, B, out=B)
+            np.multiply(self._Bx_half, x, out=B)
+            B += self._B0_half
             np.multiply(self._p4, x, out=t)
-            np.add(t, self._p3, out=t)
-            np.multiply(t, x, out=t)
-            np.add(t, self._p2, out=t)
-            np.multiply(t, x, out=t)
-            np.multiply(t, x, out=t)
-            np.subtract(inside, t, out=D)
-            np.maximum(D, 0.0, out=D)
+            t += self._p3
+            t *= x
+            t += self._p2
+            t *= x
+            t *= x
+            # D = max(max(room, 0) − t, 0), the same for t ≥ 0 as max(room − t, 0)
+            np.subtract(room, t, out=D)
+            np.maximum(D, zero, out=D)
+        else:
+            B[:] = self._B0_half
+            np.maximum(room, zero, out=D)
         # Brakeable step (the positive root, cancellation-free) inside the margins; within a margin but inside
         # the limit, no step further toward it (a hard push back would override obstacle rows); beyond the
         # limit, the full way back, which the merge with the velocity box makes "back as fast as allowed".
+        # In halves: 2D/(B + √(B² + kD)) = D/(B/2 + √((B/2)² + (k/4)·D)), k = 2/(a_b dt²).
         step, t = self._step, self._t1
         np.multiply(B, B, out=step)
-        np.multiply(self._k, D, out=t)
-        np.add(step, t, out=step)
+        np.multiply(self._k_quarter, D, out=t)
+        step += t
         np.sqrt(step, out=step)
-        np.add(B, step, out=step)
-        np.multiply(2.0, D, out=t)
-        np.divide(t, step, out=step)
-        beyond = self._beyond
-        np.less(self._hi, q, out=beyond[:n])
-        np.less(q, self._lo, out=beyond[n:])
-        if np.count_nonzero(beyond):  # else the term below is ±0 and adding it changes nothing
-            step += np.minimum(room, 0.0) * beyond
-        if self._contiguous:
-            self._upper[self._sel] = step[:n]
-            np.negative(step[n:], out=self._lower[self._sel])
-        else:
-            self._upper[self._sel] = step[:n]
-            self._lower[self._sel] = -step[n:]
+        step += B
+        box = self._box_sel
+        out = box if box is not None else self._step2
+        np.divide(self._D2, self._step2, out=out)
+        if np.count_nonzero(np.less_equal(room, self._near, out=self._beyond)):  # else the term below is ±0
+            beyond = self._beyond
+            np.less(self._hi, q, out=beyond[:self.index.size])
+            np.less(q, self._lo, out=beyond[self.index.size:])
+            out += (np.minimum(room, 0.0) * beyond).reshape(2, -1)
+        np.negative(self._lower_sel, out=self._lower_sel)
+        if box is None:
+            self._box[:, self._sel] = out
         return self._bounds
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
@@ -153,38 +168,38 @@ class JointLimitConstraint(Constraint):
         if not self.weighting:
             return None
         lo, hi = self._lo, self._hi
-        q, g, t = self._mq, self._mg, self._mt
+        q, g, t, w = self._mq, self._mg, self._mt, self._metric_sel
         np.maximum(robot.q[self._sel], self._lo_eps, out=q)
         np.minimum(q, self._hi_eps, out=q)
-        # g = span²·(2q − hi − lo) / (4·((hi − q)(q − lo))²)
-        np.multiply(2.0, q, out=g)
-        np.subtract(g, hi, out=g)
-        np.subtract(g, lo, out=g)
-        np.multiply(self._span2, g, out=g)
-        np.subtract(hi, q, out=t)
-        np.multiply(t, np.subtract(q, lo, out=self._mw), out=t)
+        # g = span²·(2q − hi − lo) / (4·((hi − q)(q − lo))²), the 4 as (2(hi − q)·(q − lo))² (exact: a power of 2)
+        np.add(q, q, out=g)
+        np.subtract(self._hi2, g, out=t)
+        g -= hi
+        g -= lo
+        g *= self._span2
+        t *= np.subtract(q, lo, out=w)
         np.square(t, out=t)
-        np.multiply(4.0, t, out=t)
-        np.divide(g, t, out=g)
+        g /= t
         np.abs(g, out=g)
-        w = self._mw
-        np.minimum(g, WEIGHT_CAP, out=w)
-        np.add(w, 1.0, out=w)
-        if self._last_step is not None:  # no weight unless the joint last moved toward its nearer limit
+        np.minimum(g, self._cap, out=w)
+        w += self._one
+        if self._observed:  # no weight unless the joint last moved toward its nearer limit
             np.subtract(q, self._mid, out=t)
-            np.multiply(self._last_step[self._sel], t, out=t)
-            w[np.less(t, 0.0, out=self._away)] = 1.0
-        self._metric[self._sel] = w
+            t *= self._last
+            w[np.less(t, self._zero_n, out=self._away)] = 1.0
+        if not self._contiguous:
+            self._metric[self._sel] = w
         return self._metric
 
     def observe(self, step: np.ndarray) -> None:
-        self._last_step = np.array(step, dtype=float)
-        self._steps = (self._last_step if self._steps is None else self._steps[1], self._last_step)
-        n = self.index.size
-        np.subtract(self._steps[1][self._sel], self._steps[0][self._sel], out=self._change[:n])
-        np.negative(self._change[:n], out=self._change[n:])
-        np.maximum(self._change, 0.0, out=self._change)  # only an acceleration toward a limit matters
+        self._previous, self._last = self._last, self._previous
+        self._last[:] = step[self._sel]
+        if not self._observed:  # the first step is both of the last two: no change
+            self._previous[:] = self._last
+            self._observed = True
+        np.subtract(self._last, self._previous, out=self._change_hi)
+        np.negative(self._change_hi, out=self._change_lo)
+        np.maximum(self._change, self._zero, out=self._change)  # only an acceleration toward a limit matters
 
     def reset(self) -> None:
-        self._last_step = None
-        self._steps: tuple[np.ndarray, np.ndarray] | None = None
+        self._observed = False
