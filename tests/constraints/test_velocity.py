@@ -43,3 +43,23 @@ def test_jerk_box_lies_inside_the_acceleration_box(robot):
 def test_scale_is_validated(robot):
     with pytest.raises(ConfigError, match=r"VelocityLimit\.scale"):
         VelocityLimit(robot, scale=1.5)
+
+
+@pytest.mark.parametrize("jerk", [False, True])
+def test_acceleration_box_follows_every_observed_step(robot, jerk):
+    con = AccelerationLimit(robot, jerk=jerk)
+    change, band = robot.limits.acceleration * DT**2, robot.limits.jerk * DT**3
+    rng = np.random.default_rng(3)
+    steps = []
+    for _ in range(5):
+        steps.append(rng.normal(size=robot.nv) * 1e-4)
+        con.observe(steps[-1])
+        b = con.compute_bounds(robot, DT)  # the same Bounds, rewritten: read before the next observe
+        s1, s2 = steps[-1], steps[-2] if len(steps) > 1 else steps[-1]
+        lower, upper = s1 - change, s1 + change
+        if jerk:
+            lower = np.minimum(np.maximum(lower, 2 * s1 - s2 - band), s1 + change)
+            upper = np.maximum(np.minimum(upper, 2 * s1 - s2 + band), s1 - change)
+            lower, upper = np.minimum(lower, upper), np.maximum(lower, upper)
+        np.testing.assert_array_equal(b.lower, lower)
+        np.testing.assert_array_equal(b.upper, upper)

@@ -8,7 +8,8 @@ contribute any of:
 - ``compute_qp_equalities``: rows A Δq = b, A (p, nv), b (p,);
 - ``compute_metric``: per-joint weights w (nv,) ≥ 1 of the regulariser ‖Δq‖²_W (the weighted least-norm
   metric of method.md 3 and 5: motion toward a limit or an obstacle costs more before any bound binds).
-Each returns None when it has nothing to add this tick.
+Each returns None when it has nothing to add this tick. The arrays returned may be the constraint's own
+buffers, rewritten by its next call (the QP copies them when it assembles).
 """
 
 from __future__ import annotations

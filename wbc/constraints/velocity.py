@@ -56,26 +56,41 @@ class AccelerationLimit(Constraint):
         scale = _scale(scale, f"{self.name}.scale")
         self.a_max = scale * robot.limits.acceleration
         self.j_max = scale * robot.limits.jerk if jerk else None
-        self._steps: list[np.ndarray] = []
+        self._dt = np.nan
+        # The last two observed steps s₁, s₂ (swapped, not reallocated), and the box [lower; upper] (2, nv)
+        # rewritten in place behind one Bounds.
+        self._s1, self._s2 = np.zeros(robot.nv), np.zeros(robot.nv)
+        self._box = np.zeros((2, robot.nv))
+        self._bounds = Bounds(self._box[0], self._box[1], priority=ACCELERATION_PRIORITY, relaxable=True)
+        self.reset()
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds | None:
-        if not self._steps:
+        if not self._observed:
             return None
-        s1 = self._steps[-1]
-        change = self.a_max * dt * dt
-        lower, upper = s1 - change, s1 + change
-        if self.j_max is not None:
-            s2 = self._steps[0]
-            predicted, band = 2.0 * s1 - s2, self.j_max * dt**3
-            lower, upper = np.maximum(lower, predicted - band), np.minimum(upper, predicted + band)
+        if dt != self._dt:
+            change = self.a_max * dt * dt
+            self._change = np.array([-change, change])  # s₁ + this = [s₁ − a_max dt²; s₁ + a_max dt²]
+            self._band = None if self.j_max is None else self.j_max * dt**3
+            self._dt = dt
+        s1, box = self._s1, self._box
+        np.add(s1, self._change, out=box)
+        if self._band is not None:
+            lower, upper = box.copy()  # [s₁ − change; s₁ + change]
+            predicted, band = 2.0 * s1 - self._s2, self._band
+            lo, hi = np.maximum(lower, predicted - band), np.minimum(upper, predicted + band)
             # The prediction can leave the acceleration box (after a brake): keep the box non-empty.
-            lower = np.minimum(lower, s1 + change)
-            upper = np.maximum(upper, s1 - change)
-            lower, upper = np.minimum(lower, upper), np.maximum(lower, upper)
-        return Bounds(lower, upper, priority=ACCELERATION_PRIORITY, relaxable=True)
+            lo = np.minimum(lo, upper)
+            hi = np.maximum(hi, lower)
+            np.minimum(lo, hi, out=box[0])
+            np.maximum(lo, hi, out=box[1])
+        return self._bounds
 
     def observe(self, step: np.ndarray) -> None:
-        self._steps = [*self._steps[-1:], np.array(step, dtype=float)]
+        self._s1, self._s2 = self._s2, self._s1
+        self._s1[:] = step
+        if not self._observed:  # before a second step, s₂ = s₁
+            self._s2[:] = step
+            self._observed = True
 
     def reset(self) -> None:
-        self._steps = []
+        self._observed = False
