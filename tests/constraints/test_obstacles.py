@@ -82,7 +82,8 @@ def docstring_rows(con: ObstacleConstraint, dist: np.ndarray, jac: np.ndarray, d
 
 @pytest.mark.parametrize("params", [{}, {"lag_margin": 0.0, "gain": 3.0, "capacity_share": 1.0},
                                     {"influence_distance": 0.25, "stop_distance": 0.0, "gain": 0.05},
-                                    {"deceleration": 1e-4, "max_approach_speed": 0.05, "jerk": 0.5}])
+                                    {"deceleration": 1e-4, "max_approach_speed": 0.05, "jerk": 0.5},
+                                    {"deceleration": 1e6, "jerk": 1e9, "gain": 3.0}])  # ξ·dt > max step
 def test_rows_follow_the_docstring_inside_and_outside_the_influence_distance(robot, params):
     scene = Scene(robot, load_obstacles(TABLE))
     con = ObstacleConstraint(scene, **params)

@@ -123,7 +123,7 @@ class ObstacleConstraint(Constraint):
         # Constants that meet arrays are 0-d arrays: a Python float operand costs a conversion per ufunc call.
         gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
         self._gap_i = np.array(gap_i)
-        self._d_stop = np.array(self.d_s + self.lag_margin)
+        self._d_stop = np.array(self.d_s + self.lag_margin)  # d_stop, m
         self._d_i0 = np.array(self.d_i)
         self._a_dt2 = self._a_max * (self.capacity_share * dt * dt)  # the share of each joint's box, per tick²
         self._a_floor = np.array(1e-12)
@@ -137,6 +137,10 @@ class ObstacleConstraint(Constraint):
         self._half = np.array(0.5)
         self._v_dt = self._v_max * dt
         self._max_step = np.array(self.max_approach_speed * dt)
+        # Inside d_i, h ≤ damper ≤ its value at d = d_i and the cap of ξ·dt, in the same floats (every step is
+        # monotone): when that is below the max approach step, the outside rows' cap holds for every row.
+        d_stop = self.d_s + self.lag_margin
+        self._cap_every_row = (self.d_i - d_stop) * float(self._xi_cap) / gap_i < self.max_approach_speed * dt
         self._dt = dt
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
@@ -179,7 +183,11 @@ class ObstacleConstraint(Constraint):
         # kept only below the max approach step), and only if the velocity limits allow an approach that fast
         # at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
         fastest = speed.dot(self._v_dt)
-        keep = ((h < fastest) & ((dist < self._d_i0) | (h < self._max_step))).nonzero()[0]
+        if self._cap_every_row:
+            np.minimum(fastest, self._max_step, out=fastest)
+            keep = (h < fastest).nonzero()[0]
+        else:
+            keep = ((h < fastest) & ((dist < self._d_i0) | (h < self._max_step))).nonzero()[0]
         if keep.size == 0:
             return None
         rows = jac.take(keep, axis=0)
