@@ -62,6 +62,26 @@ def test_metric_is_the_chan_dubey_weight(robot):
     assert JointLimitConstraint(robot, weighting=False).compute_metric(robot, DT) is None
 
 
+def test_a_resting_joint_keeps_its_weight_through_round_off_steps(robot):
+    """Near its upper limit a joint is weighted; a step away of round-off size (the smoother's ~1e-20 of a
+    resting joint) keeps the weight as an exact zero step does, a real step away drops it to 1."""
+    con = JointLimitConstraint(robot)
+    j = robot.indices(["left_elbow_pitch"])[0]
+    q = robot.q_home.copy()
+    q[j] = robot.limits.q_max[j] - 0.02
+    robot.update(q)
+    weights = []
+    for size in (0.0, 1e-20, 1e-6):
+        step = np.zeros(robot.nv)
+        step[j] = -size
+        con.reset()
+        con.observe(step)
+        weights.append(con.compute_metric(robot, DT)[j])
+    assert weights[0] > 10.0
+    assert weights[1] == weights[0]
+    assert weights[2] == 1.0
+
+
 def test_bad_parameters_name_the_field(robot):
     with pytest.raises(ConfigError, match="margin"):
         JointLimitConstraint(robot, margin=-1.0)

@@ -62,6 +62,27 @@ def test_metric_is_the_motion_based_obstacle_weight(robot, scene, penalty):
     assert con.minimum_distance(robot) == pytest.approx(query.distance[active].min())
 
 
+def test_a_resting_joint_keeps_its_obstacle_weight_through_round_off_steps(robot, scene):
+    """A step that lowers the potential drops each weighted joint's weight to 1 only when it is more than
+    round-off (the smoother's ~1e-20 of a resting joint keeps the weight, as a zero step does)."""
+    con = ObstacleConstraint(scene, self_collision=False)
+    robot.update(robot.q_home)
+    query = scene.query(robot.q_home)
+    active = np.intersect1d(query.active, scene.obstacle_pairs)
+    p = con.penalty
+    grad = obstacle_potential_gradient(query.distance[active], query.jacobian[active], p.rho, p.alpha, p.beta,
+                                       p.d_min)
+    con.observe(np.zeros(robot.nv))
+    at_rest = con.compute_metric(robot, DT).copy()
+    weighted = at_rest > 1.0 + 1e-9
+    assert weighted.any()
+    lowering = -np.sign(grad)  # a step along it lowers the potential
+    con.observe(1e-20 * lowering)
+    np.testing.assert_array_equal(con.compute_metric(robot, DT), at_rest)
+    con.observe(1e-3 * lowering)
+    assert np.all(con.compute_metric(robot, DT)[weighted] == 1.0)
+
+
 def docstring_rows(con: ObstacleConstraint, dist: np.ndarray, jac: np.ndarray, dt: float):
     """The module docstring's damper and brake cap written out directly (h = min(brake, damper) inside d_i,
     the brake outside): the kept rows' mask and their h."""

@@ -14,8 +14,9 @@ box merge (``Bounds.priority``) then clips it to the velocity and acceleration b
 feasible and the joint moves back inside at the limits' pace (the failure of stephane-caron/pink#206 cannot
 occur). Within a margin but inside the limit the box only forbids moving further toward the limit.
 
-Metric: the motion-based Chan–Dubey weights w_i = 1 + |∂H/∂θ_i| when joint i last moved toward its nearer
-limit, else 1 (P eq 13, method.md 3), the diagonal of the QP regulariser ‖Δq‖²_W.
+Metric: the motion-based Chan–Dubey weights w_i = 1 + |∂H/∂θ_i| unless joint i last moved away from its
+nearer limit (then 1; P eq 13, method.md 3; a resting joint keeps its weight, ``REST_PRODUCT``), the diagonal
+of the QP regulariser ‖Δq‖²_W.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbc.analysis.penalties import LIMIT_EPS, WEIGHT_CAP
-from wbc.constraints.base import Bounds, Constraint
+from wbc.constraints.base import REST_PRODUCT, Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 
@@ -85,7 +86,8 @@ class JointLimitConstraint(Constraint):
         self._change = np.empty(2 * n)
         self._change_hi, self._change_lo = self._change[:n], self._change[n:]
         self._mq, self._mg, self._mt, self._mw = (np.empty(n) for _ in range(4))  # metric work buffers
-        self._hi2, self._cap, self._one, self._zero_n = 2.0 * hi, np.full(n, WEIGHT_CAP), np.ones(n), np.zeros(n)
+        self._hi2, self._cap, self._one = 2.0 * hi, np.full(n, WEIGHT_CAP), np.ones(n)
+        self._rest = np.full(n, -REST_PRODUCT)
         self._away = np.empty(n, dtype=bool)
         self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
@@ -186,7 +188,7 @@ class JointLimitConstraint(Constraint):
         if self._observed:  # no weight unless the joint last moved toward its nearer limit
             np.subtract(q, self._mid, out=t)
             t *= self._last
-            w[np.less(t, self._zero_n, out=self._away)] = 1.0
+            w[np.less(t, self._rest, out=self._away)] = 1.0  # moved away by more than round-off
         if not self._contiguous:
             self._metric[self._sel] = w
         return self._metric

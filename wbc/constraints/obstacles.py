@@ -28,8 +28,9 @@ never asks more than a, and the brake uses a_b = ξ²/(2(d_i − d_stop)) ≤ a/
 nor the jerk-limited command can follow, and a pair entering d_i at the brakeable speed left the QP
 infeasible. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
-Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| when joint i last moved so as to raise the
-potential F = Σ f(d) (method.md 5, P eqs 19-22), multiplied into the WLN metric by the controller.
+Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| unless joint i last moved so as to lower the
+potential F = Σ f(d) (then 1; a resting joint keeps its weight, ``REST_PRODUCT``; method.md 5, P eqs 19-22),
+multiplied into the WLN metric by the controller.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import math
 import numpy as np
 
 from wbc.analysis.penalties import D_EFF_MIN, WEIGHT_CAP, PenaltyParameters
-from wbc.constraints.base import Constraint, Rows
+from wbc.constraints.base import REST_PRODUCT, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel
@@ -99,7 +100,7 @@ class ObstacleConstraint(Constraint):
         self._a_max = scene.robot.limits.acceleration
         self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)  # gathered by index
         self._dt = None
-        self._zero = np.array(0.0)
+        self._zero, self._rest = np.array(0.0), np.array(-REST_PRODUCT)
         self._metric_penalty: PenaltyParameters | None = None
 
     def distances(self, robot: RobotModel):
@@ -233,7 +234,7 @@ class ObstacleConstraint(Constraint):
         weight += one
         np.minimum(weight, cap, out=weight)
         if self._last_step is not None:
-            weight[self._last_step * grad < self._zero] = 1.0  # this joint's last motion lowered the potential
+            weight[self._last_step * grad < self._rest] = 1.0  # this joint's last motion lowered the potential
         return weight
 
     def minimum_distance(self, robot: RobotModel) -> float:
