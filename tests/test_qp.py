@@ -18,7 +18,8 @@ NV = 18
 
 
 def random_problem(rng: np.random.Generator, m_in: int = 12, m_eq: int = 1):
-    """A feasible QP of the controller's size and scale: steps ~1e-2, H from a few task rows + ε I."""
+    """A feasible QP of the controller's size and scale: steps ~1e-2, H from a few task rows + ε I; the
+    backends' arguments (H, c, C, bu = [ub; h; b], bl = [lb; -INF; b], m_eq)."""
     J = rng.standard_normal((9, NV))
     H = J.T @ J + 1e-3 * np.eye(NV)
     c = 1e-2 * rng.standard_normal(NV)
@@ -30,12 +31,12 @@ def random_problem(rng: np.random.Generator, m_in: int = 12, m_eq: int = 1):
     A = rng.standard_normal((m_eq, NV))
     b = A @ x0
     C = np.vstack([G, A])
-    return H, c, lb, ub, C, np.r_[np.full(m_in, -INF), b], np.r_[h, b], m_eq
+    return H, c, C, np.r_[ub, h, b], np.r_[lb, np.full(m_in, -INF), b], m_eq
 
 
-def violation(x, lb, ub, C, lo, up):
-    r = C @ x
-    return max(0.0, np.max(lb - x), np.max(x - ub), np.max(r - up), np.max(lo - r))
+def violation(x, C, bu, bl):
+    r = np.r_[x, C @ x]
+    return max(0.0, np.max(r - bu), np.max(bl - r))
 
 
 @pytest.mark.parametrize("solver", [s for s in SOLVERS if s != "daqp"])
@@ -50,7 +51,21 @@ def test_solvers_match_daqp_on_random_problems(solver):
         assert x_ref is not None, status_ref
         assert x is not None, f"trial {trial}: {status}"
         assert np.max(np.abs(x - x_ref)) < 1e-6, f"trial {trial}: {solver} differs from daqp"
-        assert violation(x, *problem[2:7]) < 1e-6
+        assert violation(x, *problem[2:5]) < 1e-6
+
+
+def test_daqp_reuses_its_sense_vector_only_for_the_same_row_and_equality_counts():
+    """One workspace across problems whose row count, equality count or both change (the same total with a
+    different split too), each solved as by a fresh backend, bit for bit."""
+    rng = np.random.default_rng(11)
+    backend = make_backend("daqp", NV)
+    for m_in, m_eq in ((12, 1), (12, 1), (11, 2), (13, 0), (13, 0), (3, 2), (20, 1), (12, 1)):
+        problem = random_problem(rng, m_in=m_in, m_eq=m_eq)
+        x, status = backend.solve(*problem)
+        x_fresh, status_fresh = make_backend("daqp", NV).solve(*problem)
+        assert x is not None and status == status_fresh
+        np.testing.assert_array_equal(x, x_fresh)
+        assert violation(x, *problem[2:5]) < 1e-6
 
 
 def test_merge_bounds_prefers_lower_priorities_and_is_never_empty():
@@ -154,16 +169,24 @@ class RowsOnly(Constraint):
 
 
 def test_row_bounds_follow_the_row_counts_across_builds():
-    """The inequality rows' lower bounds are -INF and the equalities' l = u = b, whatever the past builds."""
+    """The inequality rows' lower bounds are -INF and the equalities' l = u = b, whatever the past builds
+    (row counts up and down, growth past the first buffers); each solve is that of a fresh QP, bit for bit."""
     qp, con = QP(2), RowsOnly()
     rng = np.random.default_rng(10)
-    for m_in, m_eq in ((3, 1), (5, 0), (2, 2), (4, 0), (1, 0), (4, 1), (20, 3), (4, 0)):
+    for m_in, m_eq in ((3, 1), (3, 1), (5, 0), (2, 2), (4, 0), (1, 0), (4, 1), (20, 3), (20, 3), (4, 0)):
         con.ineq = Rows(rng.standard_normal((m_in, 2)), np.ones(m_in))
         con.eq = Rows(rng.standard_normal((m_eq, 2)), rng.standard_normal(m_eq)) if m_eq else None
-        qp.build(None, [Target(np.zeros(2))], [con], 0.01)
+        box = Box(np.full(2, -5.0), np.full(2, 5.0))
+        qp.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
         np.testing.assert_array_equal(qp._lo[:m_in], -INF)
         np.testing.assert_array_equal(qp._lo[m_in:m_in + m_eq], qp.b)
         np.testing.assert_array_equal(qp.h, np.ones(m_in))
+        fresh = QP(2)
+        fresh.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
+        result, expected = qp.solve(), fresh.solve()
+        assert (result.ok, result.status, result.violation) == (expected.ok, expected.status, expected.violation)
+        np.testing.assert_array_equal(result.x, expected.x)
+        assert qp.violation(result.x) == fresh.violation(result.x)
 
 
 class Metric(Constraint):

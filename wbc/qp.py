@@ -58,38 +58,37 @@ class QPResult:
 
 
 class _Backend:
-    """Solves ½xᵀHx + cᵀx s.t. lb ≤ x ≤ ub, l ≤ C x ≤ u (equalities have l = u)."""
+    """Solves ½xᵀHx + cᵀx s.t. lb ≤ x ≤ ub, l ≤ C x ≤ u (equalities have l = u), with C (m, nv) and the
+    bounds stacked as daqp reads them: ``bu`` = [ub; u] and ``bl`` = [lb; l], each (nv + m,); the last
+    ``n_eq`` rows are the equalities."""
 
     def __init__(self, nv: int) -> None:
         self.nv = nv
 
-    def solve(self, H: np.ndarray, c: np.ndarray, lb: np.ndarray, ub: np.ndarray, C: np.ndarray,
-              lo: np.ndarray, up: np.ndarray, n_eq: int) -> tuple[np.ndarray | None, str]:
+    def solve(self, H: np.ndarray, c: np.ndarray, C: np.ndarray, bu: np.ndarray, bl: np.ndarray,
+              n_eq: int) -> tuple[np.ndarray | None, str]:
         raise NotImplementedError
 
 
 class _Daqp(_Backend):
-    """daqp.solve with bounds as the first nv entries of the bound vectors; equality rows by ``sense`` 5."""
+    """daqp.solve on the stacked bound vectors as given (the QP writes them in place); equality rows by
+    ``sense`` 5."""
 
     def __init__(self, nv: int) -> None:
         super().__init__(nv)
-        self._up = np.empty(0)
-        self._lo = np.empty(0)
-        self._sense = np.empty(0, dtype=np.int32)
+        self._sense = np.zeros(0, dtype=np.int32)
+        self._n_eq = 0
 
-    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
-        m = C.shape[0]
-        k = self.nv + m
-        if self._up.size < k:
-            self._up, self._lo = np.empty(k), np.empty(k)
-            self._sense = np.zeros(k, dtype=np.int32)
-        bu, bl, sense = self._up[:k], self._lo[:k], self._sense[:k]
-        bu[: self.nv], bl[: self.nv] = ub, lb
-        bu[self.nv:], bl[self.nv:] = up, lo
-        sense[:] = 0
-        sense[k - n_eq:] = 5  # equalities are the last rows
+    def solve(self, H, c, C, bu, bl, n_eq):
+        sense = self._sense
+        # daqp copies sense into its workspace and never writes it back, so it is kept until the row count
+        # or the equality count changes (the equalities are the last rows)
+        if sense.size != bu.size or n_eq != self._n_eq:
+            sense = self._sense = np.zeros(bu.size, dtype=np.int32)
+            sense[bu.size - n_eq:] = 5
+            self._n_eq = n_eq
         x, _, flag, _ = daqp.solve(H, c, C, bu, bl, sense)
-        return (np.asarray(x) if flag == 1 else None), f"daqp exitflag {flag}"
+        return (x if flag == 1 else None), f"daqp exitflag {flag}"
 
 
 class _Osqp(_Backend):
@@ -124,16 +123,15 @@ class _Osqp(_Backend):
                            warm_starting=True, adaptive_rho=True)
         self._status_ok = osqp.SolverStatus.OSQP_SOLVED
 
-    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
+    def solve(self, H, c, C, bu, bl, n_eq):
         m = C.shape[0]
         self._ensure(m)
-        n = self.nv
+        k = self.nv + m
         A = self._A_dense
-        A[n:n + m] = C
-        A[n + m:] = 0.0
-        self._l[:n], self._u[:n] = lb, ub
-        self._l[n:n + m], self._u[n:n + m] = lo, up
-        self._l[n + m:], self._u[n + m:] = -INF, INF
+        A[self.nv:k] = C
+        A[k:] = 0.0
+        self._l[:k], self._u[:k] = bl, bu
+        self._l[k:], self._u[k:] = -INF, INF
         # csc data of a full pattern is column-major; P keeps the upper triangle column by column.
         self._solver.update(Px=H[self._triu], Ax=A.ravel(order="F"), q=c, l=self._l, u=self._u)
         res = self._solver.solve(raise_error=False)
@@ -151,7 +149,7 @@ class _Proxqp(_Backend):
         self._qp = None
         self._capacity = capacity
 
-    def solve(self, H, c, lb, ub, C, lo, up, n_eq):
+    def solve(self, H, c, C, bu, bl, n_eq):
         import proxsuite
 
         m = C.shape[0]
@@ -168,9 +166,9 @@ class _Proxqp(_Backend):
             self._initialised = False
         self._C[:m] = C
         self._C[m:] = 0.0
-        self._l[:m], self._u[:m] = lo, up
+        self._l[:m], self._u[:m] = bl[n:], bu[n:]
         self._l[m:], self._u[m:] = -INF, INF
-        args = dict(H=H, g=c, A=None, b=None, C=self._C, l=self._l, u=self._u, l_box=lb, u_box=ub)
+        args = dict(H=H, g=c, A=None, b=None, C=self._C, l=self._l, u=self._u, l_box=bl[:n], u_box=bu[:n])
         if self._initialised:
             self._qp.update(**args)
         else:
@@ -277,10 +275,10 @@ class QP:
         self.metric = np.ones(nv)
         self._unit_metric = True  # metric holds ones: an unweighted build need not refill it
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        self._lb_solver, self._ub_solver = np.full(nv, -INF), np.full(nv, INF)
-        self._C, self._lo, self._up = np.zeros((16, nv)), np.zeros(16), np.zeros(16)
-        self._lo_unbounded = 0  # lo[:_lo_unbounded] = -INF: the rows' lower bounds that need no rewrite
         self.m_in = self.m_eq = 0
+        self._allocate_rows(16)
+        self._ub_solver.fill(INF)
+        self._lb_solver.fill(-INF)
         self._relax: str | None = None
         self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
         self._soft_backends: dict[int, _Backend] = {}
@@ -289,6 +287,24 @@ class QP:
         self._scratch = np.empty(nv)
         self._rows, self._residual = np.empty((0, nv)), np.empty(0)  # the stacked least-squares terms
         self._m_rows = -1  # the row count of the views ``_A``, ``_At``, ``_r`` of them
+
+    def _allocate_rows(self, rows: int) -> None:
+        """Room for ``rows`` constraint rows (contents undefined): C and the stacked bound vectors of the
+        backends, [ub; u] and [lb; l] (``_Backend``), whose views are the solver box (``_ub_solver``,
+        ``_lb_solver``) and the rows' bounds (``_up``, ``_lo``), so both are written where the solver reads."""
+        nv = self.nv
+        self._C, self._bu, self._bl = np.zeros((rows, nv)), np.zeros(nv + rows), np.zeros(nv + rows)
+        self._ub_solver, self._lb_solver = self._bu[:nv], self._bl[:nv]
+        self._up, self._lo = self._bu[nv:], self._bl[nv:]
+        self._lo_unbounded = 0  # lo[:_lo_unbounded] = -INF: the rows' lower bounds that need no rewrite
+        self._set_row_count(self.m_in, self.m_eq)
+
+    def _set_row_count(self, m_in: int, m_eq: int) -> None:
+        """The row counts of the last build and the views the solves read (each slice costs a NumPy call,
+        so they are made only when a count changes)."""
+        m, k = m_in + m_eq, self.nv + m_in + m_eq
+        self.m_in, self.m_eq = m_in, m_eq
+        self._C_m, self._bu_k, self._bl_k = self._C[:m], self._bu[:k], self._bl[:k]
 
     def _grow_rows(self, rows: int) -> None:
         """Room for at least ``rows`` stacked least-squares rows, keeping those already written."""
@@ -417,10 +433,10 @@ class QP:
                 metric.fill(1.0)
                 self._unit_metric = True
             np.add(diag, self.regularization + mu, out=diag)
+        self._stack(ineq, eq, relax)  # first: it may reallocate the bound vectors
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
         np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
         np.minimum(ub, INF, out=self._ub_solver)
-        self._stack(ineq, eq, relax)
         self._relax = relax
 
     def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
@@ -431,9 +447,7 @@ class QP:
         for r in eq:
             m += r.vector.size
         if m > self._up.size:
-            cap = max(m, 2 * self._up.size)
-            self._C, self._lo, self._up = np.zeros((cap, self.nv)), np.zeros(cap), np.zeros(cap)
-            self._lo_unbounded = 0
+            self._allocate_rows(max(m, 2 * self._up.size))
         C, lo, up = self._C, self._lo, self._up
         k = 0
         for r in ineq:
@@ -453,20 +467,19 @@ class QP:
             lo[k:k + n] = r.vector
             k += n
         self._lo_unbounded = m_in if eq else max(m_in, self._lo_unbounded)
-        self.m_in, self.m_eq = m_in, m - m_in
+        if m_in != self.m_in or m - m_in != self.m_eq:
+            self._set_row_count(m_in, m - m_in)
 
     def solve(self) -> QPResult:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
         start = time.perf_counter()
-        m = self.m_in + self.m_eq
         slack = None
         self.slack = _NO_SLACK
         try:
             if self._relax == "rows" and self.m_in:
                 x, slack, status = self._solve_soft()
             else:
-                x, status = self._backend.solve(self.H, self.c, self._lb_solver, self._ub_solver, self._C[:m],
-                                                self._lo[:m], self._up[:m], self.m_eq)
+                x, status = self._backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
@@ -492,11 +505,11 @@ class QP:
         H[range(nv, n), range(nv, n)] = SLACK_QUADRATIC
         c = np.concatenate((self.c, np.full(m_in, SLACK_LINEAR)))
         C = np.zeros((m_in + m_eq, n))
-        C[:, :nv] = self._C[: m_in + m_eq]
+        C[:, :nv] = self._C_m
         C[range(m_in), range(nv, n)] = -1.0
-        lb = np.concatenate((self._lb_solver, np.zeros(m_in)))
-        ub = np.concatenate((self._ub_solver, np.full(m_in, INF)))
-        z, status = backend.solve(H, c, lb, ub, C, self._lo[: m_in + m_eq], self._up[: m_in + m_eq], m_eq)
+        bu = np.concatenate((self._ub_solver, np.full(m_in, INF), self._up[: m_in + m_eq]))
+        bl = np.concatenate((self._lb_solver, np.zeros(m_in), self._lo[: m_in + m_eq]))
+        z, status = backend.solve(H, c, C, bu, bl, m_eq)
         if z is None:
             return None, None, status
         slack = np.maximum(z[nv:], 0.0)
