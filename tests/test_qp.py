@@ -189,6 +189,26 @@ def test_row_bounds_follow_the_row_counts_across_builds():
         assert qp.violation(result.x) == fresh.violation(result.x)
 
 
+def test_violation_is_the_largest_of_the_box_the_rows_and_both_signs_of_the_equalities():
+    qp, con = QP(3), RowsOnly()
+    rng = np.random.default_rng(12)
+    box = Box(np.full(3, -0.1), np.full(3, 0.1))
+    for m_in, m_eq in ((4, 2), (4, 2), (3, 0), (0, 2), (0, 0), (6, 1)):
+        con.ineq = Rows(rng.standard_normal((m_in, 3)), rng.uniform(0, 0.1, m_in)) if m_in else None
+        con.eq = Rows(rng.standard_normal((m_eq, 3)), rng.standard_normal(m_eq)) if m_eq else None
+        qp.build(None, [Target(np.zeros(3))], [con, box], 0.01)
+        for _ in range(20):
+            x = rng.uniform(-0.2, 0.2, 3)
+            slack = rng.uniform(0, 0.1, m_in)
+            G, h = (con.ineq.matrix, con.ineq.vector) if m_in else (np.zeros((0, 3)), np.zeros(0))
+            A, b = (con.eq.matrix, con.eq.vector) if m_eq else (np.zeros((0, 3)), np.zeros(0))
+            box_part = max(np.max(-0.1 - x), np.max(x - 0.1))
+            rows = np.r_[G @ x - h, np.abs(A @ x - b), 0.0].max()
+            assert qp.violation(x) == pytest.approx(max(box_part, rows), rel=1e-14, abs=1e-18)
+            soft_rows = np.r_[G @ x - h - slack, np.abs(A @ x - b), 0.0].max()
+            assert qp.violation(x, slack) == pytest.approx(max(box_part, soft_rows), rel=1e-14, abs=1e-18)
+
+
 class Metric(Constraint):
     def __init__(self, w):
         super().__init__()

@@ -285,6 +285,7 @@ class QP:
         self._ineq: list[Rows] = []
         self._H_diag = _diagonal_view(self.H)
         self._scratch = np.empty(nv)
+        self._ones = np.ones(nv)
         self._rows, self._residual = np.empty((0, nv)), np.empty(0)  # the stacked least-squares terms
         self._m_rows = -1  # the row count of the views ``_A``, ``_At``, ``_r`` of them
 
@@ -304,7 +305,9 @@ class QP:
         so they are made only when a count changes)."""
         m, k = m_in + m_eq, self.nv + m_in + m_eq
         self.m_in, self.m_eq = m_in, m_eq
-        self._C_m, self._bu_k, self._bl_k = self._C[:m], self._bu[:k], self._bl[:k]
+        self._C_m, self._bu_k, self._bl_k, self._up_m = self._C[:m], self._bu[:k], self._bl[:k], self._up[:m]
+        self._excess = np.empty(m)  # the rows' excess over their bounds at a solution (``_row_violation``)
+        self._excess_in, self._excess_eq = self._excess[:m_in], self._excess[m_in:]
 
     def _grow_rows(self, rows: int) -> None:
         """Room for at least ``rows`` stacked least-squares rows, keeping those already written."""
@@ -483,8 +486,8 @@ class QP:
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
-        # a sum is finite iff every entry is (x is a step, far from overflowing): one reduction, no mask
-        if x is None or x.shape != (self.nv,) or not math.isfinite(float(x.sum())):
+        # a sum is finite iff every entry is (x is a step, far from overflowing): one dot product, no mask
+        if x is None or x.shape != self._ones.shape or not math.isfinite(np.dot(self._ones, x)):
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
         # exact on the box (merge_bounds never leaves lb > ub); iterative solvers may sit 1e-9 outside
         np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
@@ -523,17 +526,16 @@ class QP:
 
     def _row_violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
         """Largest violation (≥ 0) of the rows alone by x (nv,); ``slack`` as in ``violation``."""
-        m = self.m_in + self.m_eq
-        if not m:
+        excess = self._excess
+        if not excess.size:
             return 0.0
-        excess = np.dot(self._C[:m], x)
-        excess -= self._up[:m]  # r − h; r − b for the equalities
+        np.dot(self._C_m, x, out=excess)
+        np.subtract(excess, self._up_m, out=excess)  # r − h; r − b for the equalities
         if slack is not None:
-            excess[: self.m_in] -= slack
-        v = max(0.0, float(excess.max()))
-        if self.m_eq:
-            v = max(v, -float(excess[self.m_in:].min()))  # b − r
-        return v
+            np.subtract(self._excess_in, slack, out=self._excess_in)
+        if self.m_eq:  # |r − b|: both signs of an equality's error in the one reduction below
+            np.absolute(self._excess_eq, out=self._excess_eq)
+        return max(0.0, float(np.maximum.reduce(excess)))  # ndarray.max costs a Python-level wrapper more
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
         """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""
