@@ -225,6 +225,11 @@ def test_metric_weights_the_regulariser_and_resets_when_no_constraint_weights():
         qp.build(None, [Target(np.zeros(2))], constraints, 0.01)
         np.testing.assert_array_equal(qp.metric, metric)
         np.testing.assert_allclose(np.diag(qp.H), 1.0 + 1e-3 * np.array(metric), rtol=1e-15)
+    qp.regularization, qp.metric_cap = 2e-3, 10.0  # settings changed after construction take effect
+    assert (qp.regularization, qp.metric_cap) == (2e-3, 10.0)
+    for constraints, metric in (([Metric(np.array([3.0, 1e3]))], [3.0, 10.0]), ([], [1.0, 1.0])):
+        qp.build(None, [Target(np.zeros(2))], constraints, 0.01)
+        np.testing.assert_array_equal(np.diag(qp.H), 1.0 + 2e-3 * np.array(metric))
 
 
 def test_relax_bounds_drops_only_relaxable_boxes():

@@ -43,6 +43,8 @@ INF = 1e20  # what the solvers read as "unbounded"
 SLACK_LINEAR = 1e2
 SLACK_QUADRATIC = 1.0
 _NO_SLACK = np.zeros(0)  # ``QP.slack`` of a solve without soft rows; shared, as it has no entries to write
+# ±INF as 0-d arrays: a ufunc converts a Python float operand on every call (~0.2 us at this size)
+_INF, _NEG_INF = np.array(INF), np.array(-INF)
 
 
 @dataclass
@@ -289,6 +291,23 @@ class QP:
         self._rows, self._residual = np.empty((0, nv)), np.empty(0)  # the stacked least-squares terms
         self._m_rows = -1  # the row count of the views ``_A``, ``_At``, ``_r`` of them
 
+    # ε and the metric cap, kept as 0-d arrays too for build's ufuncs
+    @property
+    def regularization(self) -> float:
+        return float(self._regularization)
+
+    @regularization.setter
+    def regularization(self, value: float) -> None:
+        self._regularization = np.array(float(value))
+
+    @property
+    def metric_cap(self) -> float:
+        return float(self._metric_cap)
+
+    @metric_cap.setter
+    def metric_cap(self, value: float) -> None:
+        self._metric_cap = np.array(float(value))
+
     def _allocate_rows(self, rows: int) -> None:
         """Room for ``rows`` constraint rows (contents undefined): C and the stacked bound vectors of the
         backends, [ub; u] and [lb; l] (``_Backend``), whose views are the solver box (``_ub_solver``,
@@ -359,6 +378,7 @@ class QP:
         """
         H, c, diag = self.H, self.c, self._H_diag
         cap = self.gain_cap
+        rows, residual = self._rows, self._residual
         m = 0  # rows stacked from the least-squares terms
         mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
         others: list[tuple[Objective, float | None]] = []  # the other terms, added after the product
@@ -369,15 +389,16 @@ class QP:
             if term.A is None:
                 others.append((term, scale))
                 continue
-            k = len(term.r)
-            if m + k > len(self._residual):
-                self._grow_rows(m + k)
-            self._rows[m:m + k] = term.A
+            end = m + len(term.r)
+            if end > len(residual):
+                self._grow_rows(end)
+                rows, residual = self._rows, self._residual
+            rows[m:end] = term.A
             if scale is None:
-                self._residual[m:m + k] = term.r
+                residual[m:end] = term.r
             else:  # c = Aᵀr is linear in the gain: the term of gain = cap
-                np.multiply(term.r, scale, out=self._residual[m:m + k])
-            m += k
+                np.multiply(term.r, scale, out=residual[m:end])
+            m = end
         if m:  # H = ΣAᵀA and c = ΣAᵀr of the least-squares terms, one product each
             if m != self._m_rows:  # views made once: each slice costs a NumPy call per tick
                 A = self._rows[:m]
@@ -426,8 +447,8 @@ class QP:
                     eq.append(rows)
         if weighted:
             self._unit_metric = False
-            np.minimum(metric, self.metric_cap, out=metric)
-            np.multiply(metric, self.regularization, out=self._scratch)
+            np.minimum(metric, self._metric_cap, out=metric)
+            np.multiply(metric, self._regularization, out=self._scratch)
             if mu:
                 np.add(self._scratch, mu, out=self._scratch)
             np.add(diag, self._scratch, out=diag)
@@ -435,11 +456,11 @@ class QP:
             if not self._unit_metric:
                 metric.fill(1.0)
                 self._unit_metric = True
-            np.add(diag, self.regularization + mu, out=diag)
+            np.add(diag, self._regularization if not mu else self.regularization + mu, out=diag)
         self._stack(ineq, eq, relax)  # first: it may reallocate the bound vectors
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
-        np.maximum(lb, -INF, out=self._lb_solver)  # what the solvers read as unbounded
-        np.minimum(ub, INF, out=self._ub_solver)
+        np.maximum(lb, _NEG_INF, out=self._lb_solver)  # what the solvers read as unbounded
+        np.minimum(ub, _INF, out=self._ub_solver)
         self._relax = relax
 
     def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
