@@ -176,7 +176,7 @@ def test_row_bounds_follow_the_row_counts_across_builds():
     for m_in, m_eq in ((3, 1), (3, 1), (5, 0), (2, 2), (4, 0), (1, 0), (4, 1), (20, 3), (20, 3), (4, 0)):
         con.ineq = Rows(rng.standard_normal((m_in, 2)), np.ones(m_in))
         con.eq = Rows(rng.standard_normal((m_eq, 2)), rng.standard_normal(m_eq)) if m_eq else None
-        box = Box(np.full(2, -5.0), np.full(2, 5.0))
+        box = Box(np.array([-5.0, -np.inf]), np.array([5.0, np.inf]))  # the second variable unbounded
         qp.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
         np.testing.assert_array_equal(qp._lo[:m_in], -INF)
         np.testing.assert_array_equal(qp._lo[m_in:m_in + m_eq], qp.b)
@@ -187,6 +187,8 @@ def test_row_bounds_follow_the_row_counts_across_builds():
         assert (result.ok, result.status, result.violation) == (expected.ok, expected.status, expected.violation)
         np.testing.assert_array_equal(result.x, expected.x)
         assert qp.violation(result.x) == fresh.violation(result.x)
+        np.testing.assert_array_equal(qp._bl_k, np.r_[-5.0, -INF, qp._lo[:m_in + m_eq]])  # what the solver read
+        np.testing.assert_array_equal(qp._bu_k, np.r_[5.0, INF, qp._up[:m_in + m_eq]])
 
 
 def test_violation_is_the_largest_of_the_box_the_rows_and_both_signs_of_the_equalities():

@@ -309,9 +309,9 @@ class QP:
         self._metric_cap = np.array(float(value))
 
     def _allocate_rows(self, rows: int) -> None:
-        """Room for ``rows`` constraint rows (contents undefined): C and the stacked bound vectors of the
-        backends, [ub; u] and [lb; l] (``_Backend``), whose views are the solver box (``_ub_solver``,
-        ``_lb_solver``) and the rows' bounds (``_up``, ``_lo``), so both are written where the solver reads."""
+        """Room for ``rows`` constraint rows, zeroed: C and the stacked bound vectors of the backends, [ub; u]
+        and [lb; l] (``_Backend``), whose views are the solver box (``_ub_solver``, ``_lb_solver``) and the rows'
+        bounds (``_up``, ``_lo``), so both are written where the solver reads them."""
         nv = self.nv
         self._C, self._bu, self._bl = np.zeros((rows, nv)), np.zeros(nv + rows), np.zeros(nv + rows)
         self._ub_solver, self._lb_solver = self._bu[:nv], self._bl[:nv]
