@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
@@ -11,7 +12,7 @@ import pinocchio as pin
 import pytest
 
 from wbc.errors import ConfigError
-from wbc.obstacles import Obstacle, Scene, load_obstacles
+from wbc.obstacles import Obstacle, Scene, _contact_views, load_obstacles
 from wbc.robot import RobotModel
 
 TABLE = Path(__file__).resolve().parents[1] / "scenarios" / "obstacles" / "table.toml"
@@ -170,6 +171,40 @@ def test_far_pairs_are_left_out(robot):
     query = scene.query(robot.q_home)
     assert query.active.size == 0 and query.nearest() is None
     assert query.jacobian.shape == (len(scene.pairs), robot.nv) and np.all(query.distance == np.inf)
+
+
+def test_contact_views_follow_mujoco_from_a_first_query_without_contacts(robot):
+    """The views of MuJoCo's contact array are built on the first query with contacts (a query without any
+    comes first here) and read what the bindings' contact fields hold, query after query."""
+    ball = Obstacle("ball", "sphere", np.array([0.62, 0.196, 1.006]), np.array([0.03]))  # 0.18 m from the hand
+    scene = Scene(robot, [ball], self_collision=False, cutoff=0.15)
+    assert scene.query(robot.q_home).active.size == 0 and scene._contact_values is None
+    m, d, fromto = scene.model, mujoco.MjData(scene.model), np.zeros(6)
+    k = scene.pairs.index(("left_hand", "ball"))
+    for x in np.linspace(0.05, 0.3, 11):  # the hand within the cutoff, then through the ball, the forearm nearing
+        q = robot.q_home.copy()
+        q[0] = x
+        query = scene.query(q)
+        contact, n = scene._collision_data.contact, scene._collision_data.ncon
+        assert n > 0
+        np.testing.assert_array_equal(scene._contact_values[:n, 0], contact.dist)
+        np.testing.assert_array_equal(scene._contact_values[:n, 1:4], contact.pos)
+        np.testing.assert_array_equal(scene._contact_values[:n, 4:], contact.frame)
+        np.testing.assert_array_equal(scene._contact_geoms[:n], contact.geom)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        exact = mujoco.mj_geomDistance(m, d, int(scene._geom_a[k]), int(scene._geom_b[k]), scene.cutoff, fromto)
+        assert query.distance[k] == pytest.approx(exact, abs=1e-12)
+        np.testing.assert_allclose(np.hstack((query.witness_a[k], query.witness_b[k])), fromto, atol=1e-9)
+
+
+def test_contact_views_reject_a_foreign_contact_layout():
+    """``_contact_views`` reads dist, pos and frame as one block of 13 numbers: another layout is an error."""
+    block = np.zeros((2, 20))
+    contact = SimpleNamespace(dist=block[:, 0], pos=block[:, 1:4], frame=block[:, 5:14],
+                              geom=np.zeros((2, 2), dtype=np.int32))
+    with pytest.raises(RuntimeError, match="mjContact layout"):
+        _contact_views(SimpleNamespace(contact=contact, narena=block.nbytes))
 
 
 def test_obstacle_name_clashing_with_a_robot_geom_is_rejected(robot):

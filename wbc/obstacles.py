@@ -179,20 +179,20 @@ class DistanceQuery:
     active_distance: np.ndarray
     active_jacobian: np.ndarray
     n_pairs: int
-    # behind the points and normals, built on first access: each active contact's column [n; p ⊗ n; p]
-    # (15, K) with n its normal (from its geom 1 to its geom 2) and p its midpoint, and its code (K,) in
-    # ``Scene``: below n_pairs when geom 1 is geom a, so that n points from a to b
+    # behind the points and normals, built on first access: each active contact's column [dist; p; frame]
+    # (13, K) with p its midpoint and the frame's first row n its normal (from its geom 1 to its geom 2), and
+    # its code (K,) in ``Scene``: below n_pairs when geom 1 is geom a, so that n points from a to b
     _contacts: np.ndarray = field(repr=False)
     _code: np.ndarray = field(repr=False)
 
     @cached_property
     def active_normal(self) -> np.ndarray:
         sign = np.where(self._code < self.n_pairs, 1.0, -1.0)
-        return np.multiply(self._contacts[:3].T, sign[:, None], order="C")
+        return np.multiply(self._contacts[4:7].T, sign[:, None], order="C")
 
     @cached_property
     def active_points(self) -> np.ndarray:
-        mid = self._contacts[12:].T
+        mid = self._contacts[1:4].T
         half = self.active_normal * (0.5 * self.active_distance[:, None])  # p_a = mid − ½d·n, p_b = mid + ½d·n
         return np.hstack((mid - half, mid + half))
 
@@ -274,6 +274,9 @@ class Scene:
             pair.geomname1, pair.geomname2, pair.margin = a, b, self.cutoff
         self._collision_model = spec.compile()
         self._collision_data = mujoco.MjData(self._collision_model)
+        self._qpos = self._collision_data.qpos  # a view: one binding call less per query
+        self._contact_values: np.ndarray | None = None  # ``_contact_views``, on the first query with contacts
+        self._contact_geoms: np.ndarray | None = None
         # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
         # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
@@ -313,41 +316,59 @@ class Scene:
         """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller:
         one ``mj_kinematics`` and one ``mj_collision`` on the scene's pair model (see ``__init__``)."""
         m, d = self._collision_model, self._collision_data
-        d.qpos[:] = self.robot.q
+        self._qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
-        if d.ncon == 0:
+        n = d.ncon
+        if n == 0:
             return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
-                                 len(self.pairs), np.zeros((15, 0)), np.zeros(0, dtype=int))
-        contact = d.contact
+                                 len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
+        if self._contact_values is None:
+            self._contact_values, self._contact_geoms = _contact_views(d)
+        values = self._contact_values[:n]
         # (ndarray methods: the np.* wrappers and 2-D fancy indexing cost ~0.5 us more per call at these sizes)
-        code = self._code_flat.take(contact.geom.dot(self._geom_stride))
-        # Z = [n; p ⊗ n; p] (15, ncon), a column per contact with p its midpoint and n its normal (p kept for
-        # ``active_points``): by rows, each product runs along the contacts, and gathered rows cost less than
-        # a broadcast (3, 1, ncon)·(1, 3, ncon).
-        Z = np.empty((15, code.size))
-        Z[:3] = contact.frame[:, :3].T
-        Z[12:] = contact.pos.T
-        np.multiply(Z.take(_OUTER_P, axis=0), Z.take(_OUTER_N, axis=0), out=Z[3:12])
+        code = self._code_flat.take(self._contact_geoms[:n].dot(self._geom_stride))
         # mj_collision runs each pair once, so a pair's contacts are consecutive; a collider may report several
         # (box faces): keep the nearest of each (ties: the first), the pairs then in ascending code order.
+        # C (13, K): the kept contacts' [dist; pos; frame] by rows, copied out of MuJoCo's buffer (rewritten by
+        # the next call) in one gather.
         if np.count_nonzero(code[1:] == code[:-1]):
-            order = np.lexsort((contact.dist, code))
+            order = np.lexsort((values[:, 0], code))
             code = code.take(order)
-            first = np.empty(code.size, dtype=bool)
+            first = np.empty(n, dtype=bool)
             first[0] = True
             np.not_equal(code[1:], code[:-1], out=first[1:])
-            select = order[first]
             code = code[first]
-            Z = Z.take(select, axis=1)
-            dist = contact.dist[select]
+            C = values.T.take(order[first], axis=1)
         else:
-            dist = contact.dist.copy()  # a view of MuJoCo's buffer: the query's arrays outlive the next call
-        # M = L J = [J_v; E J_ω] (12, nv), with (p × n)_i = Σ_jk ε_ijk p_j n_k = (p ⊗ n)·E: −(Zᵀ M)·support
-        # = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω, the distance Jacobian, in two products.
-        jacobian = Z[:12].T.dot(_POINT_ROWS.dot(self.robot.data.J))
+            C = values.T.copy()
+        # X = [n; p ⊗ n] (12, K), a column per contact with p its midpoint and n its normal: by rows, each
+        # product runs along the contacts. M = L J = [J_v; E J_ω] (12, nv), with (p × n)_i = Σ_jk ε_ijk p_j n_k
+        # = (p ⊗ n)·E: −(Xᵀ M)·support = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω, the distance Jacobian, in
+        # two products.
+        X = C.take(_X_ROWS, axis=0)
+        X[3:] *= C.take(_N_ROWS, axis=0)
+        jacobian = X.T.dot(_POINT_ROWS.dot(self.robot.data.J))
         jacobian *= self._code_support.take(code, axis=0)
-        return DistanceQuery(self._code_pair[code], dist, jacobian, len(self.pairs), Z, code)
+        return DistanceQuery(self._code_pair[code], C[0], jacobian, len(self.pairs), C, code)
+
+
+def _contact_views(d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """Views of ``d``'s contact array, which every mj_collision writes at the start of ``d``'s arena
+    (``mj_clearEfc``): [dist, pos, frame] (rows, 13) and geom (rows, 2), rows = as many mjContacts as the arena
+    holds, sliced to ``d.ncon`` per query (one slice instead of a binding array per field). Built from the
+    bindings' own field arrays, so ``d.ncon`` must be > 0."""
+    contact = d.contact
+    dist, geom = contact.dist, contact.geom
+    address = dist.__array_interface__["data"][0]
+    size = dist.strides[0]
+    if (contact.pos.__array_interface__["data"][0] != address + 8
+            or contact.frame.__array_interface__["data"][0] != address + 32):
+        raise RuntimeError("mjContact layout: expected dist, pos[3], frame[9] at its start")
+    rows = d.narena // size
+    values = np.lib.stride_tricks.as_strided(dist, (rows, 13), (size, dist.itemsize), writeable=False)
+    geoms = np.lib.stride_tricks.as_strided(geom, (rows, 2), (size, geom.itemsize), writeable=False)
+    return values, geoms
 
 
 # L (12, 6) = blkdiag(I₃, E) with E (9, 3), E[3j + k, i] = ε_ijk, so that (p ⊗ n).reshape(9) · E = p × n.
@@ -355,5 +376,7 @@ _POINT_ROWS = np.zeros((12, 6))
 _POINT_ROWS[:3, :3] = np.eye(3)
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _POINT_ROWS[3 + 3 * _j + _k, 3 + _i], _POINT_ROWS[3 + 3 * _k + _j, 3 + _i] = 1.0, -1.0
-# Rows of Z = [n; p ⊗ n; p] whose products p_j n_k fill its row 3 + 3j + k.
-_OUTER_P, _OUTER_N = 12 + np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3)
+# Rows of C = [dist; pos; frame] gathered into X = [n; p ⊗ n]: n (rows 4:7), then p_j (row 1 + j) three times,
+# each multiplied by n_k in row 3 + 3j + k.
+_X_ROWS = np.concatenate((np.arange(4, 7), 1 + np.repeat(np.arange(3), 3)))
+_N_ROWS = np.tile(np.arange(4, 7), 3)
