@@ -11,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from wbc import obstacles
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, Scene, _contact_views, load_obstacles
 from wbc.robot import RobotModel
@@ -196,6 +197,62 @@ def test_contact_views_follow_mujoco_from_a_first_query_without_contacts(robot):
         exact = mujoco.mj_geomDistance(m, d, int(scene._geom_a[k]), int(scene._geom_b[k]), scene.cutoff, fromto)
         assert query.distance[k] == pytest.approx(exact, abs=1e-12)
         np.testing.assert_allclose(np.hstack((query.witness_a[k], query.witness_b[k])), fromto, atol=1e-9)
+
+
+# A box beside the base platform: box-box face contacts come four to a pair, at equal distances when the faces
+# are parallel (base yaw 0).
+STEP = Obstacle("step", "box", np.array([0.40, 0.0, 0.16]), np.array([0.1, 0.3, 0.1]))
+
+
+def kept_contacts(scene: Scene) -> tuple[list[int], list[int]]:
+    """The query's rule on the scene's last contacts as the bindings report them: each pair's nearest contact
+    (ties: MuJoCo's first), the pairs in ascending code order if any pair reported several contacts, else in
+    MuJoCo's order. Returns the codes and the contact indices."""
+    contact, P = scene._collision_data.contact, len(scene.pairs)
+    code_of = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(scene._geom_a, scene._geom_b, strict=True))}
+    code_of |= {(b, a): P + k for (a, b), k in code_of.items()}
+    runs: dict[int, list[int]] = {}
+    for i, (g1, g2) in enumerate(contact.geom.tolist()):
+        runs.setdefault(code_of[g1, g2], []).append(i)
+    codes = sorted(runs) if any(len(run) > 1 for run in runs.values()) else list(runs)
+    return codes, [min(runs[c], key=lambda i: (contact.dist[i], i)) for c in codes]
+
+
+def test_a_pair_with_several_contacts_keeps_its_nearest(robot):
+    """Along base moves and yaws by the step (and random arm poses among every shape), the query keeps the
+    contacts of the rule in ``kept_contacts``, read off MuJoCo's own contact list."""
+    scene = Scene(robot, [*EVERY_SHAPE, STEP])
+    rng = np.random.default_rng(7)
+    P, lengths, ties = len(scene.pairs), set(), 0  # contacts per pair, nearest contacts at a tie
+    for i in range(240):
+        q = random_q(robot, rng)
+        q[:3] = rng.uniform(-0.05, 0.08), rng.uniform(-0.1, 0.1), 0.0 if i % 3 == 0 else rng.uniform(-0.3, 0.3)
+        query = scene.query(q)
+        contact = scene._collision_data.contact
+        codes, kept = kept_contacts(scene)
+        np.testing.assert_array_equal(query.active, np.array(codes) % P)
+        np.testing.assert_array_equal(query.active_distance, contact.dist[kept])
+        sign = np.where(np.array(codes) < P, 1.0, -1.0)[:, None]
+        normal = contact.frame[kept, :3] * sign
+        np.testing.assert_array_equal(query.active_normal, normal)
+        mid, half = contact.pos[kept], normal * (0.5 * contact.dist[kept, None])  # ties differ in their points
+        np.testing.assert_array_equal(query.active_points, np.hstack((mid - half, mid + half)))
+        lengths.update(np.unique(contact.geom, axis=0, return_counts=True)[1].tolist())
+        ties += int(any(np.count_nonzero(contact.dist == contact.dist[k]) > 1 for k in kept))
+    assert {1, 2, 4} <= lengths and ties > 0  # runs of several lengths in one query: padded rows
+
+
+def test_contact_layouts_forgotten_when_full(robot, monkeypatch):
+    """A scene keeps at most ``_LAYOUTS`` contact layouts; past that it starts over, with the same results."""
+    monkeypatch.setattr(obstacles, "_LAYOUTS", 2)
+    scene = Scene(robot, [*EVERY_SHAPE, STEP])
+    rng = np.random.default_rng(9)
+    for _ in range(30):
+        query = scene.query(random_q(robot, rng))
+        assert len(scene._layouts) <= 2
+        codes, kept = kept_contacts(scene)
+        np.testing.assert_array_equal(query.active, np.array(codes) % len(scene.pairs))
+        np.testing.assert_array_equal(query.active_distance, scene._collision_data.contact.dist[kept])
 
 
 def test_contact_views_reject_a_foreign_contact_layout():

@@ -31,7 +31,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -277,6 +277,7 @@ class Scene:
         self._qpos = self._collision_data.qpos  # a view: one binding call less per query
         self._contact_values: np.ndarray | None = None  # ``_contact_views``, on the first query with contacts
         self._contact_geoms: np.ndarray | None = None
+        self._layouts: dict[bytes, _ContactLayout] = {}  # by the contacts' geom pairs, as bytes
         # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
         # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
@@ -325,23 +326,22 @@ class Scene:
                                  len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
         if self._contact_values is None:
             self._contact_values, self._contact_geoms = _contact_views(d)
-        values = self._contact_values[:n]
-        # (ndarray methods: the np.* wrappers and 2-D fancy indexing cost ~0.5 us more per call at these sizes)
-        code = self._code_flat.take(self._contact_geoms[:n].dot(self._geom_stride))
-        # mj_collision runs each pair once, so a pair's contacts are consecutive; a collider may report several
-        # (box faces): keep the nearest of each (ties: the first), the pairs then in ascending code order.
+        geoms = self._contact_geoms[:n]
+        key = geoms.tobytes()
+        layout = self._layouts.get(key)
+        if layout is None:
+            if len(self._layouts) >= _LAYOUTS:
+                self._layouts.clear()
+            layout = self._layouts[key] = self._layout(geoms)
         # C (13, K): the kept contacts' [dist; pos; frame] by rows, copied out of MuJoCo's buffer (rewritten by
         # the next call) in one gather.
-        if np.count_nonzero(code[1:] == code[:-1]):
-            order = np.lexsort((values[:, 0], code))
-            code = code.take(order)
-            first = np.empty(n, dtype=bool)
-            first[0] = True
-            np.not_equal(code[1:], code[:-1], out=first[1:])
-            code = code[first]
-            C = values.T.take(order[first], axis=1)
-        else:
-            C = values.T.copy()
+        values = self._contact_values[:n].T
+        if layout.runs is None:
+            C = values.copy()
+        else:  # each pair's nearest contact: the first minimum of its run (the padding repeats a later one)
+            nearest = values[0].take(layout.runs).argmin(axis=1)
+            nearest += layout.offsets
+            C = values.take(layout.runs.take(nearest), axis=1)
         # X = [n; p ⊗ n] (12, K), a column per contact with p its midpoint and n its normal: by rows, each
         # product runs along the contacts. M = L J = [J_v; E J_ω] (12, nv), with (p × n)_i = Σ_jk ε_ijk p_j n_k
         # = (p ⊗ n)·E: −(Xᵀ M)·support = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω, the distance Jacobian, in
@@ -349,8 +349,46 @@ class Scene:
         X = C.take(_X_ROWS, axis=0)
         X[3:] *= C.take(_N_ROWS, axis=0)
         jacobian = X.T.dot(_POINT_ROWS.dot(self.robot.data.J))
-        jacobian *= self._code_support.take(code, axis=0)
-        return DistanceQuery(self._code_pair[code], C[0], jacobian, len(self.pairs), C, code)
+        jacobian *= layout.support
+        return DistanceQuery(self._code_pair[layout.code], C[0], jacobian, len(self.pairs), C, layout.code)
+
+    def _layout(self, geoms: np.ndarray) -> _ContactLayout:
+        """The ``_ContactLayout`` of the contacts between ``geoms`` (ncon, 2), in MuJoCo's order."""
+        # (ndarray methods: the np.* wrappers and 2-D fancy indexing cost ~0.5 us more per call at these sizes)
+        code = self._code_flat.take(geoms.dot(self._geom_stride))
+        # mj_collision runs each pair once, so a pair's contacts are consecutive: one run per pair
+        start = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1])))
+        if start.size == code.size:
+            return _ContactLayout(code, None, None, self._code_support.take(code, axis=0))
+        length = np.diff(start, append=code.size)
+        by_code = np.argsort(code[start])
+        start, length = start[by_code], length[by_code]
+        width = int(length.max())
+        runs = start[:, None] + np.minimum(np.arange(width), length[:, None] - 1)
+        code = code[start]
+        return _ContactLayout(code, runs, width * np.arange(code.size), self._code_support.take(code, axis=0))
+
+
+class _ContactLayout(NamedTuple):
+    """What a query reads off the sequence of its contacts' geom pairs alone, kept per sequence (it changes
+    on ~5 % of the bench's ticks). A collider may report several contacts for a pair (box faces): the query
+    keeps the nearest of each (ties: the first), the pairs then in ascending code order; with one contact
+    per pair it keeps them all in MuJoCo's order.
+
+    code (K,): the kept contacts' codes (``Scene``), in the query's order. runs (K, L): when some pair reported
+    several contacts, each kept pair's contact positions in MuJoCo's order, padded with its last one; else
+    None. offsets (K,): L·arange(K), the flat index of each row of runs. support (K, nv): the kept pairs'
+    Jacobian masks.
+    """
+
+    code: np.ndarray
+    runs: np.ndarray | None
+    offsets: np.ndarray | None
+    support: np.ndarray
+
+
+# Contact layouts a scene keeps (``Scene._layouts``), forgotten all at once when full.
+_LAYOUTS = 64
 
 
 def _contact_views(d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
