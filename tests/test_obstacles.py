@@ -255,6 +255,19 @@ def test_contact_layouts_forgotten_when_full(robot, monkeypatch):
         np.testing.assert_array_equal(query.active_distance, scene._collision_data.contact.dist[kept])
 
 
+def test_stale_contact_views_are_rebuilt(robot):
+    """Views that no longer show MuJoCo's contacts (as if it had moved them) are detected and rebuilt: the
+    query still returns the bindings' contacts."""
+    scene = Scene(robot, load_obstacles(TABLE))
+    robot.update(robot.q_home)
+    fresh = scene.query_current()
+    scene._contact_values = np.full_like(scene._contact_values, 7.0)
+    again = scene.query_current()
+    np.testing.assert_array_equal(again.active, fresh.active)
+    np.testing.assert_array_equal(again.active_distance, fresh.active_distance)
+    np.testing.assert_array_equal(again.active_jacobian, fresh.active_jacobian)
+
+
 def test_contact_views_reject_a_foreign_contact_layout():
     """``_contact_views`` reads dist, pos and frame as one block of 13 numbers: another layout is an error."""
     block = np.zeros((2, 20))

@@ -324,7 +324,9 @@ class Scene:
         if n == 0:
             return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
                                  len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
-        if self._contact_values is None:
+        # The views rest on MuJoCo writing its contacts at the start of the arena (``_contact_views``); one
+        # value read through the bindings (~0.5 us) checks that this still holds, and rebuilds them if not.
+        if self._contact_values is None or self._contact_values[0, 0] != d.contact.dist[0]:
             self._contact_values, self._contact_geoms = _contact_views(d)
         geoms = self._contact_geoms[:n]
         key = geoms.tobytes()
