@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
 import shutil
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tests.conftest import random_q
@@ -150,3 +153,40 @@ def test_malformed_robot_file_names_the_field(tmp_path, edit, message):
 def test_unknown_robot_lists_known_ones():
     with pytest.raises(ConfigError, match=r"known robots: .*humanoid15"):
         RobotDescription.load("humanoid99")
+
+
+def test_placements_follow_updates_and_jacobians_validate_on_a_cache_miss(robot):
+    """``placement`` is the element of data.oMf that every update rewrites; the Jacobian cache (keyed by name)
+    validates the reference and the frame when it computes, and caches nothing then."""
+    robot.update(random_q(robot, np.random.default_rng(6)))
+    T = robot.placement("left_hand_tip")
+    before = T.translation.copy()
+    robot.update(random_q(robot, np.random.default_rng(7)))
+    assert not np.allclose(T.translation, before)
+    np.testing.assert_array_equal(T.homogeneous, robot.placement("left_hand_tip").homogeneous)
+    np.testing.assert_array_equal(robot.position("left_hand_tip"), T.translation)
+    for _ in range(2):
+        with pytest.raises(InputError, match="reference = 'body'"):
+            robot.jacobian("left_hand_tip", "body")
+        with pytest.raises(InputError, match="frame 'left_foot'"):
+            robot.jacobian("left_foot")
+    J = robot.jacobian("left_hand_tip", "world")
+    assert robot.jacobian("left_hand_tip", "world") is J
+    robot.update(random_q(robot, np.random.default_rng(8)))
+    fresh = pin.getFrameJacobian(robot.model, robot.data, robot.frame_id("left_hand_tip"), pin.ReferenceFrame.WORLD)
+    np.testing.assert_array_equal(robot.jacobian("left_hand_tip", "world"), fresh)
+
+
+@pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda robot: pickle.loads(pickle.dumps(robot))])
+def test_a_copied_robot_has_its_own_kinematics(robot, duplicate):
+    robot.update(random_q(robot, np.random.default_rng(9)))
+    robot.placement("left_hand_tip"), robot.jacobian("left_hand_tip")  # fill the caches before copying
+    twin, q = duplicate(robot), random_q(robot, np.random.default_rng(10))
+    before = robot.placement("left_hand_tip").homogeneous.copy()
+    twin.update(q)
+    reference = RobotModel("humanoid15")
+    reference.update(q)
+    np.testing.assert_array_equal(twin.placement("left_hand_tip").homogeneous,
+                                  reference.placement("left_hand_tip").homogeneous)
+    np.testing.assert_array_equal(twin.jacobian("left_hand_tip"), reference.jacobian("left_hand_tip"))
+    np.testing.assert_array_equal(robot.placement("left_hand_tip").homogeneous, before)

@@ -171,7 +171,7 @@ class RobotModel:
         self._frame_ids: dict[str, int] = {}
         self.q = np.full(self.nq, np.nan)
         self._q_key = b""
-        self._jacobians: dict[tuple[int, str], np.ndarray] = {}
+        self._jacobians: dict[tuple[str, str], np.ndarray] = {}
         self.update(self.q_home)
 
     # -- configuration -------------------------------------------------------------------------------
@@ -240,11 +240,12 @@ class RobotModel:
 
     def frame_id(self, frame: str) -> int:
         """Pinocchio frame index of a frame name (an MJCF body, site or joint name)."""
-        if frame not in self._frame_ids:
+        frame_id = self._frame_ids.get(frame)
+        if frame_id is None:
             if not self.model.existFrame(frame):
                 raise InputError(f"frame {frame!r}: not a frame of {self.description.name}")
-            self._frame_ids[frame] = self.model.getFrameId(frame)
-        return self._frame_ids[frame]
+            frame_id = self._frame_ids[frame] = self.model.getFrameId(frame)
+        return frame_id
 
     def hand_frame(self, side: str) -> str:
         """Name of the hand-tip frame of ``side`` ('left' or 'right'), from robot.toml [frames]."""
@@ -253,7 +254,11 @@ class RobotModel:
         return self.description.frames[f"{side}_hand"]
 
     def placement(self, frame: str) -> pin.SE3:
-        """World placement T_world_frame of a frame at the last ``update``."""
+        """World placement T_world_frame of a frame at the last ``update``.
+
+        It is the element of ``data.oMf`` itself, not a copy (as Pinocchio hands it out), so it and its
+        ``rotation`` and ``translation`` follow every later ``update``: ``copy()`` it to keep a pose.
+        """
         return self.data.oMf[self.frame_id(frame)]
 
     def position(self, frame: str) -> np.ndarray:
@@ -267,12 +272,12 @@ class RobotModel:
         axes, method.md 0), 'world' (the paper's space Jacobian, velocity of the point at the world origin)
         or 'local' (body Jacobian). The returned array is cached: copy it before writing into it.
         """
-        if reference not in _REFERENCES:
-            raise InputError(f"reference = {reference!r}: expected one of {list(_REFERENCES)}")
-        key = (self.frame_id(frame), reference)
+        key = (frame, reference)  # by name: a hit costs no frame_id lookup and no validation
         J = self._jacobians.get(key)
         if J is None:
-            J = pin.getFrameJacobian(self.model, self.data, key[0], _REFERENCES[reference])
+            if reference not in _REFERENCES:
+                raise InputError(f"reference = {reference!r}: expected one of {list(_REFERENCES)}")
+            J = pin.getFrameJacobian(self.model, self.data, self.frame_id(frame), _REFERENCES[reference])
             J.setflags(write=False)
             self._jacobians[key] = J
         return J
