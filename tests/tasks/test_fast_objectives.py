@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import generic_objective
+from wbc.robot import RobotModel
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 
@@ -50,3 +52,25 @@ def test_alignment_and_posture_objectives_match_the_base_formula(robot, hold):
             fast, generic = task.compute_qp_objective(robot), generic_objective(task, robot)
             assert np.allclose(fast.H, generic.H, rtol=1e-12, atol=1e-14)
             assert np.allclose(fast.c, generic.c, rtol=1e-12, atol=1e-14)
+
+
+def test_pose_tasks_follow_updates_and_the_robot_they_are_given(robot):
+    """The pose tasks read placements through views taken once per robot: across updates and across two robot
+    models the term is the one a task built afresh on that robot gives."""
+    rng = np.random.default_rng(62)
+    other = RobotModel("humanoid15")
+    frame, relative = _tasks(robot, "pose")
+    target = pin.SE3(pin.exp3(rng.standard_normal(3)), rng.standard_normal(3))
+    for model in (robot, robot, other, robot, other):
+        model.update(random_q(model, rng))
+        fresh_frame, fresh_relative = _tasks(model, "pose")
+        for task, fresh in ((frame, fresh_frame), (relative, fresh_relative)):
+            task.set_target(target)
+            fresh.set_target(target)
+            ours, theirs = task.compute_qp_objective(model), fresh.compute_qp_objective(model)
+            np.testing.assert_array_equal(ours.A, theirs.A)
+            np.testing.assert_array_equal(ours.r, theirs.r)
+            e, J = task.compute_error_and_jacobian(model)
+            e_fresh, J_fresh = fresh.compute_error_and_jacobian(model)
+            np.testing.assert_array_equal(e, e_fresh)
+            np.testing.assert_array_equal(J, J_fresh)

@@ -167,6 +167,7 @@ class FrameTask(Task):
         self.p_world_target: np.ndarray | None = None
         self.R_world_target: np.ndarray | None = None
         self._objective = PoseObjective(self._rows)
+        self._pose_of: RobotModel | None = None  # the robot whose placement ``_R``, ``_p`` view
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target as ``pin.SE3`` T_world_target, or a position (3,) with an optional rotation (3, 3).
@@ -190,17 +191,23 @@ class FrameTask(Task):
         R = self.R_world_target if self.R_world_target is not None else np.eye(3)
         return self.p_world_target, R
 
+    def _pose(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+        """(R_world_frame, p_world_frame) as views of ``robot.placement``, taken once per robot: the placement
+        is the element of the robot's data, so the views follow every update (reading them costs nothing)."""
+        if robot is not self._pose_of:
+            T = robot.placement(self.frame)
+            self._R, self._p, self._pose_of = T.rotation, T.translation, robot
+        return self._R, self._p
+
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         p_world_target, R_world_target = self._target()
-        T_world_frame = robot.placement(self.frame)
-        return pose_error_and_jacobian(T_world_frame.rotation, T_world_frame.translation,
-                                       robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
+        R, p = self._pose(robot)
+        return pose_error_and_jacobian(R, p, robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         p_world_target, R_world_target = self._target()
-        T_world_frame = robot.placement(self.frame)
-        return self._objective(self, T_world_frame.rotation, T_world_frame.translation, robot.jacobian(self.frame),
-                               R_world_target, p_world_target)
+        R, p = self._pose(robot)
+        return self._objective(self, R, p, robot.jacobian(self.frame), R_world_target, p_world_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]

@@ -58,6 +58,7 @@ class RelativeFrameTask(Task):
         self.p_left_target: np.ndarray | None = None
         self.R_left_target: np.ndarray | None = None
         self._objective = PoseObjective(self._rows)
+        self._poses_of: RobotModel | None = None  # the robot whose placements ``_poses`` view
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes."""
@@ -78,13 +79,21 @@ class RelativeFrameTask(Task):
             raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
         return self.R_left_target if self.R_left_target is not None else np.eye(3)
 
+    def _poses(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R_world_left, p_world_left, R_world_right, p_world_right) as views of ``robot.placement``, taken once
+        per robot: the placements are elements of the robot's data, so the views follow every update."""
+        if robot is not self._poses_of:
+            T_left, T_right = robot.placement(self.root), robot.placement(self.frame)
+            self._views = (T_left.rotation, T_left.translation, T_right.rotation, T_right.translation)
+            self._poses_of = robot
+        return self._views
+
     def relative_jacobian(self, robot: RobotModel) -> np.ndarray:
         """J_rel (6, nv) in root axes (method.md 1)."""
-        T_world_left = robot.placement(self.root)
-        R_world_left = T_world_left.rotation
+        R_world_left, p_world_left, _, p_world_right = self._poses(robot)
         J_left = robot.jacobian(self.root)
         J_right = robot.jacobian(self.frame)
-        r_world = robot.placement(self.frame).translation - T_world_left.translation
+        r_world = p_world_right - p_world_left
         J_rel = np.empty_like(J_right)
         # ṗ_LR^L = Rᵀ(v_R − v_L + r × ω_L): the cross product with ω_L is the Ψ(r) shift of method.md 1
         J_rel[:3] = R_world_left.T @ (J_right[:3] - J_left[:3] + pin.skew(r_world) @ J_left[3:])
@@ -100,10 +109,10 @@ class RelativeFrameTask(Task):
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         R_left_target = self._check_target()
-        T_world_left, T_world_right = robot.placement(self.root), robot.placement(self.frame)
-        R_left_world = T_world_left.rotation.T
-        R_left_right = np.dot(R_left_world, T_world_right.rotation)
-        r_world = T_world_right.translation - T_world_left.translation
+        R_world_left, p_world_left, R_world_right, p_world_right = self._poses(robot)
+        R_left_world = R_world_left.T
+        R_left_right = np.dot(R_left_world, R_world_right)
+        r_world = p_world_right - p_world_left
         J_left = robot.jacobian(self.root)
         # J_rel = Ω(J_R − Ψ(r)J_L): the difference in world axes here, Ω = blkdiag(Rᵀ, Rᵀ) inside the row transform
         D = robot.jacobian(self.frame) - J_left
