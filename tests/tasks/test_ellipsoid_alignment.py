@@ -1,5 +1,5 @@
 """EllipsoidAlignmentTask: Jacobian vs finite differences (plain and penalised), vs wbc.analysis, the ρ row,
-preview blending, inputs, closed loop."""
+preview blending, inputs, closed loop; the closed-form 3×3 eigenpairs."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from wbc.analysis.hessian import kinematic_hessian
 from wbc.analysis.similarity import alignment_error, elongation_share
 from wbc.errors import InputError
 from wbc.robot import Chain
-from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
+from wbc.tasks.ellipsoid_alignment import _TIE, EllipsoidAlignmentTask, _eigh3, _null_vector
 
 
 def _gap_ok(robot, task, q, weights) -> bool:
@@ -109,3 +109,36 @@ def test_bad_inputs_name_the_field(robot):
         EllipsoidAlignmentTask(robot, elongation_weight=np.inf)
     with pytest.raises(InputError, match="side"):
         EllipsoidAlignmentTask(robot, side="middle")
+
+
+def test_closed_form_eigenpairs_match_lapack_and_defer_near_ties():
+    """``_eigh3`` gives LAPACK's eigenpairs (λ descending, v₂ = v₃ × v₁) or None where the relative gap is below
+    ``_TIE`` (rank-1 and round matrices included)."""
+    rng = np.random.default_rng(70)
+    deferred = 0
+    for k in range(600):
+        X = rng.standard_normal((3, 1 + k % 4)) * 10.0 ** rng.uniform(-4, 2)
+        A = X @ X.T
+        lam, vec = np.linalg.eigh(A)
+        eig = _eigh3(A.tolist())
+        if eig is None:
+            deferred += 1
+            assert min(lam[2] - lam[1], lam[1] - lam[0]) < 1.01 * _TIE * lam[2]
+            continue
+        np.testing.assert_allclose(eig[:3], lam[::-1], rtol=0, atol=1e-12 * lam[2])
+        V = np.array(eig[3:]).reshape(3, 3).T  # columns v₁, v₂, v₃
+        np.testing.assert_allclose(V.T @ V, np.eye(3), atol=1e-9)
+        np.testing.assert_allclose(np.abs(V.T @ vec[:, ::-1]), np.eye(3), atol=1e-8)
+        np.testing.assert_allclose(V[:, 1], np.cross(V[:, 2], V[:, 0]), atol=1e-12)
+    assert 150 <= deferred < 300  # every rank-1 draw (a double zero eigenvalue) and a few near ties
+    for A in (np.zeros((3, 3)), 2.0 * np.eye(3), np.diag([1.0, 1.0, 0.5])):
+        assert _eigh3(A.tolist()) is None
+
+
+def test_null_vector_takes_the_first_longest_cross_product_of_rows():
+    assert _null_vector(0.0, 0.0, 0.0, 0.0, 0.0, 0.0) is None
+    assert _null_vector(1.0, 1.0, 0.0, 1.0, 0.0, 0.0) is None  # rank 1: every cross product vanishes
+    assert _null_vector(1.0, 0.0, 0.0, 1.0, 0.0, 0.0) == (0.0, 0.0, 1.0)
+    # rows (1, 0, 1), (0, 1, 0), (1, 0, 1): r₀ × r₁ = (−1, 0, 1) and r₁ × r₂ = (1, 0, −1) tie; the first is taken
+    np.testing.assert_allclose(_null_vector(1.0, 0.0, 1.0, 1.0, 0.0, 1.0), np.array([-1.0, 0.0, 1.0]) / np.sqrt(2.0),
+                               rtol=0, atol=1e-16)

@@ -32,6 +32,7 @@ its ellipsoid before a corner (method.md 13, sharp turns).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -44,48 +45,70 @@ from wbc.tasks.base import Objective, Task, finite_array, joint_weight_scale
 # rows rolled by one (x_{r+1}) and by two (x_{r+2}), since (x × m)_r = x_{r+1} m_{r+2} − x_{r+2} m_{r+1}
 _CROSS_ROWS = np.array([0, 1, 2, 4, 5, 3, 1, 2, 0, 5, 3, 4, 2, 0, 1])
 
+# The 36 floats of S (``_evaluate``) written straight into its buffer: ~0.4 us, where np.array of a tuple
+# costs ~1.1 us (NumPy inspects every element)
+_PACK_S = struct.Struct("36d")
+
 
 # Relative eigen-gap below which ``_eigh3`` defers to LAPACK: its cross-product eigenvectors lose
 # ~eps·λ₁/gap of accuracy, 1e-13 at this gap, and LAPACK's are accurate at any gap.
 _TIE = 1e-3
 
 
-def _eigh3(A: list[list[float]]) -> tuple[tuple[float, float, float], list[tuple[float, float, float]]] | None:
-    """Eigenpairs of a symmetric PSD 3×3 ``A`` on Python floats, ((λ₁ ≥ λ₂ ≥ λ₃), [v₁, v₂, v₃] unit), or None
-    near a tie (relative gap < ``_TIE``), where the caller uses ``np.linalg.eigh``: the trigonometric closed
-    form for the eigenvalues, cross products of rows of A − λI for v₁ and v₃, v₂ = v₃ × v₁. A 3×3 LAPACK
-    call costs ~10 us of NumPy overhead; this costs ~3 us."""
+def _eigh3(A: list[list[float]]) -> tuple[float, ...] | None:
+    """Eigenpairs of a symmetric PSD 3×3 ``A`` on Python floats, (λ₁, λ₂, λ₃, v₁, v₂, v₃) flat (12 floats, λ₁ ≥ λ₂
+    ≥ λ₃, unit v_i), or None near a tie (relative gap < ``_TIE``), where the caller uses ``np.linalg.eigh``: the
+    trigonometric closed form for the eigenvalues, cross products of rows of A − λI for v₁ and v₃, v₂ = v₃ × v₁.
+    A 3×3 LAPACK call costs ~10 us of NumPy overhead; this costs ~2.5 us."""
     (a, b, c), (_, d, e), (_, _, f) = A
     q = (a + d + f) / 3.0
-    off = b * b + c * c + e * e
-    p2 = ((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off) / 6.0
+    aq, dq, fq = a - q, d - q, f - q
+    p2 = (aq ** 2 + dq ** 2 + fq ** 2 + 2.0 * (b * b + c * c + e * e)) / 6.0
     if p2 <= 0.0:
         return None
     p = math.sqrt(p2)
-    a0, d0, f0 = (a - q) / p, (d - q) / p, (f - q) / p
-    r = 0.5 * (a0 * (d0 * f0 - e * e / p2) - b / p * (b / p * f0 - e * c / p2) + c / p * (b * e / p2 - d0 * c / p))
-    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
+    a0, d0, f0, bp = aq / p, dq / p, fq / p, b / p
+    r = 0.5 * (a0 * (d0 * f0 - e * e / p2) - bp * (bp * f0 - e * c / p2) + c / p * (b * e / p2 - d0 * c / p))
+    # clipped to [-1, 1] against round-off; conditionals, not min/max: a builtin call costs ~10 float operations
+    r = r if r > -1.0 else -1.0
+    phi = math.acos(r if r < 1.0 else 1.0) / 3.0
     lam1 = q + 2.0 * p * math.cos(phi)
     lam3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
     lam2 = 3.0 * q - lam1 - lam3
-    if min(lam1 - lam2, lam2 - lam3) < _TIE * lam1:
+    gap12, gap23 = lam1 - lam2, lam2 - lam3
+    if (gap23 if gap23 < gap12 else gap12) < _TIE * lam1:
         return None
-    vectors = []
-    for lam in (lam1, lam3):
-        r0, r1, r2 = (a - lam, b, c), (b, d - lam, e), (c, e, f - lam)
-        best, best_norm = None, 0.0
-        for x, y in ((r0, r1), (r0, r2), (r1, r2)):
-            v = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
-            n = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-            if n > best_norm:
-                best, best_norm = v, n
-        if best is None:
-            return None
-        s = 1.0 / math.sqrt(best_norm)
-        vectors.append((best[0] * s, best[1] * s, best[2] * s))
-    (x1, y1, z1), (x3, y3, z3) = vectors
-    v2 = (y3 * z1 - z3 * y1, z3 * x1 - x3 * z1, x3 * y1 - y3 * x1)
-    return (lam1, lam2, lam3), [vectors[0], v2, vectors[1]]
+    v1 = _null_vector(a - lam1, b, c, d - lam1, e, f - lam1)
+    if v1 is None:
+        return None
+    v3 = _null_vector(a - lam3, b, c, d - lam3, e, f - lam3)
+    if v3 is None:
+        return None
+    (x1, y1, z1), (x3, y3, z3) = v1, v3
+    return lam1, lam2, lam3, x1, y1, z1, y3 * z1 - z3 * y1, z3 * x1 - x3 * z1, x3 * y1 - y3 * x1, x3, y3, z3
+
+
+def _null_vector(al: float, b: float, c: float, dl: float, e: float, fl: float
+                 ) -> tuple[float, float, float] | None:
+    """Unit null vector of the singular symmetric [[al, b, c], [b, dl, e], [c, e, fl]] (A − λI): the longest
+    cross product of two of its rows (rows 0 × 1, 0 × 2, 1 × 2; the first one on a tie), or None if all vanish."""
+    u0, u1, u2 = b * e - c * dl, c * b - al * e, al * dl - b * b
+    v0, v1, v2 = b * fl - c * e, c * c - al * fl, al * e - b * c
+    w0, w1, w2 = dl * fl - e * e, e * c - b * fl, b * e - dl * c
+    n, x, y, z = 0.0, 0.0, 0.0, 0.0
+    nu = u0 * u0 + u1 * u1 + u2 * u2
+    if nu > n:
+        n, x, y, z = nu, u0, u1, u2
+    nv = v0 * v0 + v1 * v1 + v2 * v2
+    if nv > n:
+        n, x, y, z = nv, v0, v1, v2
+    nw = w0 * w0 + w1 * w1 + w2 * w2
+    if nw > n:
+        n, x, y, z = nw, w0, w1, w2
+    if n == 0.0:
+        return None
+    s = 1.0 / math.sqrt(n)
+    return x * s, y * s, z * s
 
 
 def _unit(value: object, field: str) -> np.ndarray:
@@ -136,14 +159,27 @@ class EllipsoidAlignmentTask(Task):
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
         # [−(i ≺ k), i ≽ k] for chain joint i and path joint k (velocity order is path order), 0 for k off the
-        # path, shape (2, 1, m, nv); the sign is the one of M_i × ω̃_i = −ω̃_i × M_i. Stacked with its negative:
-        # the second cross-product term enters with a minus (``_evaluate``), shape (2, 2, 1, m, nv).
+        # path, shape (2, 1, m, nv); the sign is the one of M_i × ω̃_i = −ω̃_i × M_i. The second cross-product
+        # term enters with a minus (``_evaluate``): its weights are the negated ones.
         on_path = np.isin(np.arange(self.nv), self.path_indices)[None, :]
         at_or_after = on_path & (self.chain_indices[:, None] >= np.arange(self.nv)[None, :])
-        masks = np.stack((-1.0 * (on_path & ~at_or_after), 1.0 * at_or_after))[:, None]
-        self._masks = np.stack((masks, -masks))
+        self._masks = np.stack((-1.0 * (on_path & ~at_or_after), 1.0 * at_or_after))[:, None]
         # flat indices into the C-ordered (6, nv) Jacobian: one ``take`` instead of 2-D fancy indexing
         self._chain_gather = _CROSS_ROWS[:, None] * self.nv + self.chain_indices[None, :]  # (15, m)
+        # ``_evaluate``'s intermediates: buffers of this task and their views, made once (a slice or a reshape
+        # costs a NumPy call per tick); only the returned rows are a fresh array
+        m = self.chain_indices.size
+        self._J_chain = np.empty((15, m))
+        self._J_v, self._J_cross = self._J_chain[:3], self._J_chain[3:].reshape(2, 2, 3, m)
+        self._J_vT = self._J_v.T
+        self._S = np.empty((12, 3))
+        self._M = np.empty((12, m))
+        self._M_cross = self._M.reshape(2, 2, 1, 3, m)
+        self._P = np.empty((2, 2, 2, 3, m))
+        self._P_rows = self._P.reshape(2, -1)
+        self._weights = np.empty((2, 2, 3, m, self.nv))
+        self._weights_rows = self._weights.reshape(-1, self.nv)
+        self._weights_plus, self._weights_minus = self._weights
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
 
@@ -190,18 +226,19 @@ class EllipsoidAlignmentTask(Task):
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         J = robot.jacobian(self.frame)
-        J_chain = J.take(self._chain_gather)  # [ã; [ω̃; ã] rolled by one; rolled by two] (15, m), a copy
+        # [ã; [ω̃; ã] rolled by one; rolled by two] (15, m); mode 'clip' (the indices are valid): 'raise' buffers
+        J_chain = J.take(self._chain_gather, out=self._J_chain, mode="clip")
         if self._scale is not None:
             J_chain *= self._scale
-        J_v = J_chain[:3]
-        A = np.dot(J_v, J_v.T)
-        pairs = _eigh3(A.tolist())
-        if pairs is None:
+        J_v = self._J_v
+        A = np.dot(J_v, self._J_vT)
+        eig = _eigh3(A.tolist())
+        if eig is None:
             lam, vec = np.linalg.eigh(A)  # ascending: λ₃, λ₂, λ₁
             lam3, lam2, lam1 = lam.tolist()
             (v3x, v2x, v1x), (v3y, v2y, v1y), (v3z, v2z, v1z) = vec.tolist()
         else:
-            (lam1, lam2, lam3), ((v1x, v1y, v1z), (v2x, v2y, v2z), (v3x, v3y, v3z)) = pairs
+            lam1, lam2, lam3, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z = eig
         trace = lam1 + lam2 + lam3
         if trace <= 0.0:  # J_v = 0: no ellipsoid, nothing to differentiate
             return 0.0, 0.0, np.zeros((2, self.nv))
@@ -211,7 +248,8 @@ class EllipsoidAlignmentTask(Task):
                             tx * v3x + ty * v3y + tz * v3z)
         floor = self.gap_floor * lam1
         num = cos1 * cos1 * lam1 + cos2 * cos2 * lam2 + cos3 * cos3 * lam3  # θ̂ᵀAθ̂
-        k3, k2 = cos3 / max(lam1 - lam3, floor), cos2 / max(lam1 - lam2, floor)
+        gap3, gap2 = lam1 - lam3, lam1 - lam2  # floored by conditionals: cheaper than calls of max
+        k3, k2 = cos3 / (floor if floor > gap3 else gap3), cos2 / (floor if floor > gap2 else gap2)
         yx, yy, yz = k3 * v3x + k2 * v2x, k3 * v3y + k2 * v2y, k3 * v3z + k2 * v2z
         rho = num / trace
         if not (self.hold_elongation or rho < self.rho_target):
@@ -221,21 +259,24 @@ class EllipsoidAlignmentTask(Task):
         # S_axis = sa·(y v₁ᵀ + v₁ yᵀ), S_ρ = st·θ̂θ̂ᵀ − se·I, unrolled on floats (cheaper than NumPy at 3×3)
         axy, axz, ayz = sa * (yx * v1y + v1x * yy), sa * (yx * v1z + v1x * yz), sa * (yy * v1z + v1y * yz)
         rxy, rxz, ryz = st * txy, st * txz, st * tyz
-        sxx, syy, szz = 2.0 * sa * yx * v1x, 2.0 * sa * yy * v1y, 2.0 * sa * yz * v1z
+        sa2 = 2.0 * sa
+        sxx, syy, szz = sa2 * yx * v1x, sa2 * yy * v1y, sa2 * yz * v1z
         pxx, pyy, pzz = st * txx - se, st * tyy - se, st * tzz - se
         # S_axis's then S_ρ's rows, each rolled by two then by one, so that M's rows come out as the m_{r+2},
         # m_{r+1} of the cross products: rows (z, x, y), then rows (y, z, x)
-        S = np.array((axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
-                      axy, syy, ayz, axz, ayz, szz, sxx, axy, axz,
-                      rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
-                      rxy, pyy, ryz, rxz, ryz, pzz, pxx, rxy, rxz)).reshape(12, 3)
-        M = np.dot(S, J_v).reshape(2, 2, 1, 3, -1)  # [M_axis, M_ρ] × [rolled by two, rolled by one]
+        _PACK_S.pack_into(self._S, 0, axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
+                          axy, syy, ayz, axz, ayz, szz, sxx, axy, axz,
+                          rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
+                          rxy, pyy, ryz, rxz, ryz, pzz, pxx, rxy, rxz)
+        np.dot(self._S, J_v, out=self._M)  # M (12, m), seen (2, 2, 1, 3, m): [M_axis, M_ρ] × [rolled by two, by one]
         # P[n, t, x] = x_{r+1} m_{r+2} (t = 0) and x_{r+2} m_{r+1} (t = 1) for x ∈ {ω̃, ã}: x × M_n = P[n, 0] − P[n, 1]
-        P = J_chain[3:].reshape(2, 2, 3, -1) * M  # (n, t, x, 3, m)
+        np.multiply(self._J_cross, self._M_cross, out=self._P)  # (n, t, x, 3, m)
         # ⟨H̃_k, M_n⟩ = Σ over the chain of (x × M_n)·(ω_k where i ≽ k for x = ã; −a_k where i ≺ k for x = ω̃);
-        # the masks carry the sign of t, so one product contracts over (t, x, row, i)
-        weights = self._masks * J.reshape(2, 3, 1, -1)  # (t, x, 3, m, nv), x = ω̃ with a and ã with ω
-        rows = np.dot(P.reshape(2, -1), weights.reshape(-1, self.nv))
+        # the weights carry the sign of t, so one product contracts over (t, x, row, i); the t = 1 half negates the
+        # t = 0 half (the masks are 0 or ±1: the same bits as a product with the negated masks, at half the cost)
+        np.multiply(self._masks, J.reshape(2, 3, 1, -1), out=self._weights_plus)  # (x, 3, m, nv): ω̃ with a, ã with ω
+        np.negative(self._weights_plus, out=self._weights_minus)
+        rows = np.dot(self._P_rows, self._weights_rows)
         return abs(cos1), rho, rows
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -254,6 +295,7 @@ class EllipsoidAlignmentTask(Task):
             self._sw_of, self._sw_floats = sw, sw.tolist()
         sw_axis, sw_rho = self._sw_floats
         c, rho, Jt = self._evaluate(robot, sw_axis, sw_rho)  # √W J (2, nv)
-        e_axis, e_rho = sw_axis * (1.0 - c * c), sw_rho * min(rho - self.rho_target, 0.0)  # √W e
+        e_rho = rho - self.rho_target
+        e_axis, e_rho = sw_axis * (1.0 - c * c), sw_rho * (0.0 if e_rho > 0.0 else e_rho)  # √W e (min(·, 0))
         mu = self.lm_damping * (e_axis * e_axis + e_rho * e_rho)
         return Objective.least_squares(Jt, np.array((self.gain * e_axis, self.gain * e_rho)), mu)
