@@ -28,12 +28,16 @@ def test_pose_objectives_match_the_base_formula(robot, mode):
     robot.update(random_q(robot, rng))
     frame.set_target_from_configuration(robot)
     relative.set_target_from_configuration(robot)
-    for weight in (None, 7.0):
+    k = frame._rows.stop - frame._rows.start
+    for weight, gain in ((None, None), (7.0, None), (7.0, 0.6), (np.linspace(1.0, 2.0, k), 0.6)):
+        for task in (frame, relative):  # set between evaluations: the cached √W-dependent rows must follow
+            if weight is not None:
+                task.weight = weight
+            if gain is not None:
+                task.gain = gain
         for _ in range(3):
             robot.update(random_q(robot, rng))
             for task in (frame, relative):
-                if weight is not None:
-                    task.weight = weight
                 fast, generic = task.compute_qp_objective(robot), generic_objective(task, robot)
                 assert np.allclose(fast.H, generic.H, rtol=1e-12, atol=1e-10)
                 assert np.allclose(fast.c, generic.c, rtol=1e-12, atol=1e-12)

@@ -88,26 +88,21 @@ class PoseObjective:
         # views made once: each slice costs a NumPy call per tick
         self._B_rows, self._B_p, self._B_R = self._B[rows], self._B[:3, :3], self._B[3:, 3:]
         self._e_rows, self._e_p, self._e_R = self._e[rows], self._e[:3], self._e[3:]
-        self._sw: np.ndarray | None = None  # the √W (k,) that the weight-dependent members were set from
+        self._position, self._orientation = rows.start == 0, rows.stop == 6
+        self._weight: float | np.ndarray | None = None  # the task weight the weight-dependent members were set from
         self._gain: float | None = None  # the gain ``_gain_sw`` was set from
 
     def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
                  p_target: np.ndarray, rotation: np.ndarray | None = None) -> Objective:
         """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω]; ``rotation``
         (3, 3) is Ω's block (J's axes to the error's axes), None for the identity."""
-        rows = self.rows
-        sw = task.row_sqrt_weights(rows.stop - rows.start)
-        if sw is not self._sw or task.gain != self._gain:  # the weight or the gain was set
-            sw_col = np.zeros((6, 1))
-            sw_col[rows, 0] = sw
-            self._sw_p, self._sw_R = sw_col[:3], sw_col[3:]
-            self._B_p[...] = np.diag(sw_col[:3, 0])
-            self._sw, self._gain, self._gain_sw = sw, task.gain, task.gain * sw
-        if rows.start == 0:
+        if task.weight is not self._weight or task.gain != self._gain:  # the weight or the gain was set
+            self._set_weights(task)
+        if self._position:
             np.subtract(p, p_target, out=self._e_p)
             if rotation is not None:
                 np.multiply(self._sw_p, rotation, out=self._B_p)
-        if rows.stop == 6:
+        if self._orientation:
             R_err = np.dot(R, R_target.T)
             self._e_R[...] = pin.log3(R_err)
             L = pin.Jlog3(R_err).T
@@ -116,10 +111,20 @@ class PoseObjective:
             np.multiply(self._sw_R, L, out=self._B_R)
         mu = 0.0
         if task.lm_damping > 0.0:
-            sw_e = sw * self._e_rows
+            sw_e = self._sw * self._e_rows
             mu = task.lm_damping * float(np.dot(sw_e, sw_e))
         # fresh arrays: the term stays valid after this task's next evaluation
         return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu)
+
+    def _set_weights(self, task: Task) -> None:
+        """√W over the rows, the diagonal position block of B (rotated per call when Ω is given) and gain·√W."""
+        rows = self.rows
+        sw = task.row_sqrt_weights(rows.stop - rows.start)
+        sw_col = np.zeros((6, 1))
+        sw_col[rows, 0] = sw
+        self._sw_p, self._sw_R = sw_col[:3], sw_col[3:]
+        self._B_p[...] = np.diag(sw_col[:3, 0])
+        self._sw, self._weight, self._gain, self._gain_sw = sw, task.weight, task.gain, task.gain * sw
 
 
 def row_weights(position_weight: float | np.ndarray, orientation_weight: float | np.ndarray, rows: slice,
@@ -205,7 +210,9 @@ class FrameTask(Task):
         return pose_error_and_jacobian(R, p, robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        p_world_target, R_world_target = self._target()
+        p_world_target, R_world_target = self.p_world_target, self.R_world_target
+        if p_world_target is None or R_world_target is None:  # not set, or a position target without rotation
+            p_world_target, R_world_target = self._target()
         R, p = self._pose(robot)
         return self._objective(self, R, p, robot.jacobian(self.frame), R_world_target, p_world_target)
 
