@@ -8,6 +8,7 @@ import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import generic_objective
+from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
@@ -78,3 +79,20 @@ def test_pose_tasks_follow_updates_and_the_robot_they_are_given(robot):
             e_fresh, J_fresh = fresh.compute_error_and_jacobian(model)
             np.testing.assert_array_equal(e, e_fresh)
             np.testing.assert_array_equal(J, J_fresh)
+
+
+@pytest.mark.parametrize("kind", [FrameTask, RelativeFrameTask])
+def test_pose_objectives_need_the_target_parts_their_mode_uses(robot, kind):
+    robot.update(random_q(robot, np.random.default_rng(63)))
+    for mode in ("pose", "orientation", "position"):
+        task = FrameTask(robot, "left", mode=mode) if kind is FrameTask else RelativeFrameTask(robot, mode=mode)
+        with pytest.raises(InputError, match=r"target: not set"):
+            task.compute_qp_objective(robot)
+        task.set_target(np.array([0.1, 0.2, 0.3]))
+        if mode != "position":
+            with pytest.raises(InputError, match=r"target\.rotation: not set"):
+                task.compute_qp_objective(robot)
+            continue
+        fast, generic = task.compute_qp_objective(robot), generic_objective(task, robot)
+        np.testing.assert_allclose(fast.H, generic.H, rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(fast.c, generic.c, rtol=1e-12, atol=1e-12)

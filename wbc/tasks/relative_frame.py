@@ -108,7 +108,9 @@ class RelativeFrameTask(Task):
                                        self._rows)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        R_left_target = self._check_target()
+        R_left_target = self.R_left_target
+        if R_left_target is None or self.p_left_target is None:  # not set, or a position target without rotation
+            R_left_target = self._check_target()
         R_world_left, p_world_left, R_world_right, p_world_right = self._poses(robot)
         R_left_world = R_world_left.T
         R_left_right = np.dot(R_left_world, R_world_right)
