@@ -50,7 +50,9 @@ def test_alignment_and_posture_objectives_match_the_base_formula(robot, hold):
     align = EllipsoidAlignmentTask(robot, "left", axis_weight=2.0, elongation_weight=0.5, rho_target=0.9,
                                    hold_elongation=hold, gain=0.2, lm_damping=0.05)
     posture = PostureTask(robot, weight=0.3, gain=0.1)
-    for _ in range(5):
+    for i in range(6):
+        if i == 3:  # set between evaluations: the cached √W must follow
+            align.weight, align.gain, posture.weight = np.array([3.0, 0.25]), 0.6, 0.9
         robot.update(random_q(robot, rng))
         align.set_direction(rng.standard_normal(3))
         for task in (align, posture):

@@ -182,6 +182,7 @@ class EllipsoidAlignmentTask(Task):
         self._weights_plus, self._weights_minus = self._weights
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
+        self._weight_of: float | np.ndarray | None = None  # the weight ``_sw_floats`` (√W as floats) was taken from
 
     def set_direction(self, direction: np.ndarray, preview: Sequence[np.ndarray] | None = None) -> None:
         """Desired major axis θ (3,) in world axes (any length, any sign), with optional future directions."""
@@ -290,9 +291,8 @@ class EllipsoidAlignmentTask(Task):
         return self.compute_error_and_jacobian(robot)[1]
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        sw = self.row_sqrt_weights(2)
-        if sw is not getattr(self, "_sw_of", None):
-            self._sw_of, self._sw_floats = sw, sw.tolist()
+        if self.weight is not self._weight_of:
+            self._weight_of, self._sw_floats = self.weight, self.row_sqrt_weights(2).tolist()
         sw_axis, sw_rho = self._sw_floats
         c, rho, Jt = self._evaluate(robot, sw_axis, sw_rho)  # √W J (2, nv)
         e_rho = rho - self.rho_target
