@@ -1,9 +1,13 @@
 """Objective: the factored forms give the H and c they stand for, and every task's term equals the dense formula
-(the least-squares base-class term included), with LM damping."""
+(the least-squares base-class term included), with LM damping; copies and pickles of tasks give the same terms."""
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import numpy as np
+import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import every_task, generic_objective, set_targets
@@ -55,3 +59,26 @@ def test_posture_term_follows_gain_and_weight_changes(robot):
         term, dense = task.compute_qp_objective(robot), generic_objective(task, robot)
         np.testing.assert_allclose(term.H, dense.H, rtol=0, atol=1e-15)
         np.testing.assert_allclose(term.c, dense.c, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda obj: pickle.loads(pickle.dumps(obj))])
+def test_copied_tasks_and_robot_give_the_terms_of_the_originals(robot, duplicate):
+    """A deep copy or a pickle of the tasks (with or without their robot) builds its buffers and placement views
+    afresh: the copy's terms are the original's, bit for bit, on the same configurations."""
+    rng = np.random.default_rng(72)
+    tasks = every_task(robot)
+    robot.update(random_q(robot, rng))
+    set_targets(tasks, robot, rng.standard_normal(3))
+    for task in tasks:
+        task.compute_qp_objective(robot)  # fill every cache before copying
+    twin_robot, twin_tasks = duplicate((robot, tasks))
+    lone_tasks = duplicate(tasks)  # evaluated on the original robot
+    for _ in range(3):
+        q = random_q(robot, rng)
+        robot.update(q)
+        twin_robot.update(q)
+        for task, twin, lone in zip(tasks, twin_tasks, lone_tasks, strict=True):
+            ours = task.compute_qp_objective(robot)
+            for other in (twin.compute_qp_objective(twin_robot), lone.compute_qp_objective(robot)):
+                np.testing.assert_array_equal(other.H, ours.H, err_msg=task.name)
+                np.testing.assert_array_equal(other.c, ours.c, err_msg=task.name)

@@ -111,6 +111,32 @@ def _null_vector(al: float, b: float, c: float, dl: float, e: float, fl: float
     return x * s, y * s, z * s
 
 
+class _Scratch:
+    """The intermediates of ``EllipsoidAlignmentTask._evaluate`` for m chain and nv joints: buffers and their
+    views, made once (a slice or a reshape costs a NumPy call per tick). A copy or a pickle is a fresh instance:
+    copied views would no longer view the copied buffers."""
+
+    __slots__ = ("J_chain", "J_cross", "J_v", "J_vT", "M", "M_cross", "P", "P_rows", "S", "m", "nv", "weights_minus",
+                 "weights_plus", "weights_rows")
+
+    def __init__(self, m: int, nv: int) -> None:
+        self.m, self.nv = m, nv
+        self.J_chain = np.empty((15, m))
+        self.J_v, self.J_cross = self.J_chain[:3], self.J_chain[3:].reshape(2, 2, 3, m)
+        self.J_vT = self.J_v.T
+        self.S = np.empty((12, 3))
+        self.M = np.empty((12, m))
+        self.M_cross = self.M.reshape(2, 2, 1, 3, m)
+        self.P = np.empty((2, 2, 2, 3, m))
+        self.P_rows = self.P.reshape(2, -1)
+        weights = np.empty((2, 2, 3, m, nv))
+        self.weights_rows = weights.reshape(-1, nv)
+        self.weights_plus, self.weights_minus = weights
+
+    def __reduce__(self) -> tuple[type[_Scratch], tuple[int, int]]:
+        return _Scratch, (self.m, self.nv)
+
+
 def _unit(value: object, field: str) -> np.ndarray:
     v = finite_array(value, (3,), field)
     norm = float(np.linalg.norm(v))
@@ -166,20 +192,7 @@ class EllipsoidAlignmentTask(Task):
         self._masks = np.stack((-1.0 * (on_path & ~at_or_after), 1.0 * at_or_after))[:, None]
         # flat indices into the C-ordered (6, nv) Jacobian: one ``take`` instead of 2-D fancy indexing
         self._chain_gather = _CROSS_ROWS[:, None] * self.nv + self.chain_indices[None, :]  # (15, m)
-        # ``_evaluate``'s intermediates: buffers of this task and their views, made once (a slice or a reshape
-        # costs a NumPy call per tick); only the returned rows are a fresh array
-        m = self.chain_indices.size
-        self._J_chain = np.empty((15, m))
-        self._J_v, self._J_cross = self._J_chain[:3], self._J_chain[3:].reshape(2, 2, 3, m)
-        self._J_vT = self._J_v.T
-        self._S = np.empty((12, 3))
-        self._M = np.empty((12, m))
-        self._M_cross = self._M.reshape(2, 2, 1, 3, m)
-        self._P = np.empty((2, 2, 2, 3, m))
-        self._P_rows = self._P.reshape(2, -1)
-        self._weights = np.empty((2, 2, 3, m, self.nv))
-        self._weights_rows = self._weights.reshape(-1, self.nv)
-        self._weights_plus, self._weights_minus = self._weights
+        self._scratch = _Scratch(self.chain_indices.size, self.nv)
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
         self.direction: np.ndarray | None = None
         self._weight_of: float | np.ndarray | None = None  # the weight ``_sw_floats`` (√W as floats) was taken from
@@ -228,11 +241,12 @@ class EllipsoidAlignmentTask(Task):
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
         J = robot.jacobian(self.frame)
         # [ã; [ω̃; ã] rolled by one; rolled by two] (15, m); mode 'clip' (the indices are valid): 'raise' buffers
-        J_chain = J.take(self._chain_gather, out=self._J_chain, mode="clip")
+        b = self._scratch
+        J_chain = J.take(self._chain_gather, out=b.J_chain, mode="clip")
         if self._scale is not None:
             J_chain *= self._scale
-        J_v = self._J_v
-        A = np.dot(J_v, self._J_vT)
+        J_v = b.J_v
+        A = np.dot(J_v, b.J_vT)
         eig = _eigh3(A.tolist())
         if eig is None:
             lam, vec = np.linalg.eigh(A)  # ascending: λ₃, λ₂, λ₁
@@ -265,19 +279,19 @@ class EllipsoidAlignmentTask(Task):
         pxx, pyy, pzz = st * txx - se, st * tyy - se, st * tzz - se
         # S_axis's then S_ρ's rows, each rolled by two then by one, so that M's rows come out as the m_{r+2},
         # m_{r+1} of the cross products: rows (z, x, y), then rows (y, z, x)
-        _PACK_S.pack_into(self._S, 0, axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
+        _PACK_S.pack_into(b.S, 0, axz, ayz, szz, sxx, axy, axz, axy, syy, ayz,
                           axy, syy, ayz, axz, ayz, szz, sxx, axy, axz,
                           rxz, ryz, pzz, pxx, rxy, rxz, rxy, pyy, ryz,
                           rxy, pyy, ryz, rxz, ryz, pzz, pxx, rxy, rxz)
-        np.dot(self._S, J_v, out=self._M)  # M (12, m), seen (2, 2, 1, 3, m): [M_axis, M_ρ] × [rolled by two, by one]
+        np.dot(b.S, J_v, out=b.M)  # M (12, m), seen (2, 2, 1, 3, m): [M_axis, M_ρ] × [rolled by two, by one]
         # P[n, t, x] = x_{r+1} m_{r+2} (t = 0) and x_{r+2} m_{r+1} (t = 1) for x ∈ {ω̃, ã}: x × M_n = P[n, 0] − P[n, 1]
-        np.multiply(self._J_cross, self._M_cross, out=self._P)  # (n, t, x, 3, m)
+        np.multiply(b.J_cross, b.M_cross, out=b.P)  # (n, t, x, 3, m)
         # ⟨H̃_k, M_n⟩ = Σ over the chain of (x × M_n)·(ω_k where i ≽ k for x = ã; −a_k where i ≺ k for x = ω̃);
         # the weights carry the sign of t, so one product contracts over (t, x, row, i); the t = 1 half negates the
         # t = 0 half (the masks are 0 or ±1: the same bits as a product with the negated masks, at half the cost)
-        np.multiply(self._masks, J.reshape(2, 3, 1, -1), out=self._weights_plus)  # (x, 3, m, nv): ω̃ with a, ã with ω
-        np.negative(self._weights_plus, out=self._weights_minus)
-        rows = np.dot(self._P_rows, self._weights_rows)
+        np.multiply(self._masks, J.reshape(2, 3, 1, -1), out=b.weights_plus)  # (x, 3, m, nv): ω̃ with a, ã with ω
+        np.negative(b.weights_plus, out=b.weights_minus)
+        rows = np.dot(b.P_rows, b.weights_rows)
         return abs(cos1), rho, rows
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:

@@ -116,6 +116,10 @@ class PoseObjective:
         # fresh arrays: the term stays valid after this task's next evaluation
         return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu)
 
+    def __reduce__(self) -> tuple[type[PoseObjective], tuple[slice]]:
+        # a copy or a pickle is a fresh instance: copied views would no longer view the copied buffers
+        return PoseObjective, (self.rows,)
+
     def _set_weights(self, task: Task) -> None:
         """√W over the rows, the diagonal position block of B (rotated per call when Ω is given) and gain·√W."""
         rows = self.rows
@@ -195,6 +199,13 @@ class FrameTask(Task):
             raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
         R = self.R_world_target if self.R_world_target is not None else np.eye(3)
         return self.p_world_target, R
+
+    def __getstate__(self) -> dict[str, object]:
+        # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
+        state = dict(self.__dict__, _pose_of=None)
+        state.pop("_R", None)
+        state.pop("_p", None)
+        return state
 
     def _pose(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         """(R_world_frame, p_world_frame) as views of ``robot.placement``, taken once per robot: the placement

@@ -79,6 +79,12 @@ class RelativeFrameTask(Task):
             raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
         return self.R_left_target if self.R_left_target is not None else np.eye(3)
 
+    def __getstate__(self) -> dict[str, object]:
+        # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
+        state = dict(self.__dict__, _poses_of=None)
+        state.pop("_views", None)
+        return state
+
     def _poses(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(R_world_left, p_world_left, R_world_right, p_world_right) as views of ``robot.placement``, taken once
         per robot: the placements are elements of the robot's data, so the views follow every update."""
