@@ -176,7 +176,8 @@ class FrameTask(Task):
         self.p_world_target: np.ndarray | None = None
         self.R_world_target: np.ndarray | None = None
         self._objective = PoseObjective(self._rows)
-        self._pose_of: RobotModel | None = None  # the robot whose placement ``_R``, ``_p`` view
+        self._pose_data: pin.Data | None = None  # the kinematics data and frame whose placement ``_R``, ``_p`` view
+        self._pose_frame: str | None = None
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target as ``pin.SE3`` T_world_target, or a position (3,) with an optional rotation (3, 3).
@@ -202,17 +203,18 @@ class FrameTask(Task):
 
     def __getstate__(self) -> dict[str, object]:
         # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
-        state = dict(self.__dict__, _pose_of=None)
+        state = dict(self.__dict__, _pose_data=None)
         state.pop("_R", None)
         state.pop("_p", None)
         return state
 
     def _pose(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-        """(R_world_frame, p_world_frame) as views of ``robot.placement``, taken once per robot: the placement
-        is the element of the robot's data, so the views follow every update (reading them costs nothing)."""
-        if robot is not self._pose_of:
+        """(R_world_frame, p_world_frame) as views of ``robot.placement``, taken once per robot data and frame:
+        the placement is an element of ``robot.data``, so the views follow every update (reading them is free)."""
+        data = robot.data
+        if data is not self._pose_data or self.frame is not self._pose_frame:
             T = robot.placement(self.frame)
-            self._R, self._p, self._pose_of = T.rotation, T.translation, robot
+            self._R, self._p, self._pose_data, self._pose_frame = T.rotation, T.translation, data, self.frame
         return self._R, self._p
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:

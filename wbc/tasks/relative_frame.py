@@ -58,7 +58,9 @@ class RelativeFrameTask(Task):
         self.p_left_target: np.ndarray | None = None
         self.R_left_target: np.ndarray | None = None
         self._objective = PoseObjective(self._rows)
-        self._poses_of: RobotModel | None = None  # the robot whose placements ``_poses`` view
+        self._poses_data: pin.Data | None = None  # the kinematics data, root and frame whose placements ``_poses`` view
+        self._poses_root: str | None = None
+        self._poses_frame: str | None = None
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
         """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes."""
@@ -81,17 +83,18 @@ class RelativeFrameTask(Task):
 
     def __getstate__(self) -> dict[str, object]:
         # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
-        state = dict(self.__dict__, _poses_of=None)
+        state = dict(self.__dict__, _poses_data=None)
         state.pop("_views", None)
         return state
 
     def _poses(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(R_world_left, p_world_left, R_world_right, p_world_right) as views of ``robot.placement``, taken once
-        per robot: the placements are elements of the robot's data, so the views follow every update."""
-        if robot is not self._poses_of:
-            T_left, T_right = robot.placement(self.root), robot.placement(self.frame)
+        per robot data and frames: the placements are elements of ``robot.data``, so the views follow every update."""
+        data, root, frame = robot.data, self.root, self.frame
+        if data is not self._poses_data or root is not self._poses_root or frame is not self._poses_frame:
+            T_left, T_right = robot.placement(root), robot.placement(frame)
             self._views = (T_left.rotation, T_left.translation, T_right.rotation, T_right.translation)
-            self._poses_of = robot
+            self._poses_data, self._poses_root, self._poses_frame = data, root, frame
         return self._views
 
     def relative_jacobian(self, robot: RobotModel) -> np.ndarray:
