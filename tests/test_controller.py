@@ -245,6 +245,18 @@ def test_bad_state_and_failing_task_brake_without_raising(robot):
     assert not cmd.braking
 
 
+def test_command_fields_hold_what_they_name(robot):
+    """The command is built positionally: each field carries its own quantity, on a normal and a braking tick."""
+    robot.update(robot.q_home)
+    left, right, posture = hand_tasks(robot)
+    ctl = Controller(robot, [left, right, posture], standard_constraints(robot), dt=DT)
+    q = robot.q_home.copy()
+    for braking, state_q in ((False, q), (True, np.full_like(q, np.nan))):
+        cmd = ctl.tick(RobotState(t=1.0, q=state_q, dq=np.zeros_like(q)))
+        assert cmd.t == 1.0 + DT and cmd.braking is braking
+        assert cmd.q.shape == (robot.nq,) and cmd.dq.shape == (robot.nv,) and cmd.wheel_speeds.shape == (2,)
+
+
 def test_smoother_filter_holds_a_joint_the_qp_drives_into_its_limit(robot):
     """Without the joint-limit constraint the QP drives a joint toward a target past its limit: the smoother's
     position filter brakes it, the braked joint-ticks are counted in ``held`` and reported."""

@@ -417,7 +417,8 @@ class Controller:
         step_cmd = dq_cmd * self.dt
         for con in self.constraints:
             con.observe(step_cmd)
-        return Command(t=t + self.dt, q=q_cmd, dq=dq_cmd, wheel_speeds=wheels, braking=braking)
+        # Positional (t, q, dq, wheel_speeds, braking): keywords cost a dataclass __init__ ~0.3 us more.
+        return Command(t + self.dt, q_cmd, dq_cmd, wheels, braking)
 
     def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
         if q is None:  # the state itself is unusable: continue from the last command (or the model's q)
