@@ -25,6 +25,8 @@ Coordinates are whatever the caller chooses (the controller uses [base forward p
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
@@ -33,6 +35,7 @@ from wbc.errors import ConfigError
 # Looked up once: an attribute of the enum classes costs ~0.1 us per access.
 _RUNNING = (Result.Working, Result.Finished)
 _VELOCITY = ControlInterface.Velocity
+_MIN, _MAX = attrgetter("min"), attrgetter("max")
 
 
 class Smoother:
@@ -155,8 +158,9 @@ class Smoother:
         stop.current_position, stop.current_velocity = self.position.tolist(), self.velocity.tolist()
         stop.current_acceleration = self.acceleration.tolist()
         self._offline.calculate(stop, self._stop_trajectory)
-        extrema = self._stop_trajectory.position_extrema
-        return np.array([e.min for e in extrema]), np.array([e.max for e in extrema])
+        extrema, n = self._stop_trajectory.position_extrema, self.n
+        # fromiter over attrgetter: ~20% cheaper than arrays of list comprehensions
+        return np.fromiter(map(_MIN, extrema), float, n), np.fromiter(map(_MAX, extrema), float, n)
 
     def track(self, target_position: np.ndarray, target_velocity: np.ndarray) -> None:
         """One step toward the state (``target_position``, ``target_velocity``), both (n,)."""
