@@ -200,17 +200,18 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.nd
     if len(bounds) == 1:
         lb[:], ub[:] = bounds[0].lower, bounds[0].upper
         return lb, ub
-    ordered = sorted(bounds, key=_priority)
-    # Intersected in place, the first two boxes straight into (lb, ub). lb only rises and ub only falls, so a
-    # box disjoint from the intersection before it (rare: a start outside the limits) leaves lb > ub at the
-    # end: one check for all boxes, then the general path restarts the merge.
-    np.maximum(ordered[0].lower, ordered[1].lower, out=lb)
-    np.minimum(ordered[0].upper, ordered[1].upper, out=ub)
-    for b in ordered[2:]:
+    # Intersected in place, the first two boxes straight into (lb, ub), in the given order: max and min are
+    # exact, so the order of boxes that all intersect is immaterial. lb only rises and ub only falls, so a box
+    # disjoint from the intersection before it (rare: a start outside the limits) leaves lb > ub at the end,
+    # whatever the order: one check for all boxes, then the general path redoes the merge by priority.
+    first, second = bounds[0], bounds[1]
+    np.maximum(first.lower, second.lower, out=lb)
+    np.minimum(first.upper, second.upper, out=ub)
+    for b in bounds[2:]:
         np.maximum(lb, b.lower, out=lb)
         np.minimum(ub, b.upper, out=ub)
     if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
-        return _merge_disjoint(ordered, lb, ub)
+        return _merge_disjoint(sorted(bounds, key=_priority), lb, ub)
     return lb, ub
 
 
