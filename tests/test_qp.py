@@ -223,9 +223,14 @@ class Metric(Constraint):
 def test_metric_weights_the_regulariser_and_resets_when_no_constraint_weights():
     qp = QP(2, regularization=1e-3, metric_cap=100.0)
     for constraints, metric in (([], [1.0, 1.0]), ([Metric(np.array([3.0, 1e3]))], [3.0, 100.0]), ([], [1.0, 1.0]),
-                                ([Metric(np.array([2.0, 1.0])), Metric(np.array([2.0, 4.0]))], [4.0, 4.0])):
+                                ([Metric(np.array([2.0, 1.0])), Metric(np.array([2.0, 4.0]))], [4.0, 4.0]),
+                                ([Metric(np.array([2.0, 30.0])), Metric(np.array([3.0, 1.0])),
+                                  Metric(np.array([0.5, 10.0]))], [3.0, 100.0])):  # product, then the cap
+        given = [con.w.copy() for con in constraints]
         qp.build(None, [Target(np.zeros(2))], constraints, 0.01)
         np.testing.assert_array_equal(qp.metric, metric)
+        for con, w in zip(constraints, given, strict=True):  # the metrics are read, never written
+            np.testing.assert_array_equal(con.w, w)
         np.testing.assert_allclose(np.diag(qp.H), 1.0 + 1e-3 * np.array(metric), rtol=1e-15)
     qp.regularization, qp.metric_cap = 2e-3, 10.0  # settings changed after construction take effect
     assert (qp.regularization, qp.metric_cap) == (2e-3, 10.0)

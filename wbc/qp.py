@@ -419,8 +419,7 @@ class QP:
                     np.add(c, term.c, out=c)
                 else:
                     c += scale * term.c
-        metric = self.metric
-        weighted = False
+        weights: list[np.ndarray] = []  # the constraints' metrics, W their product
         bounds: list[Bounds] = []
         ineq: list[Rows] = []
         eq: list[Rows] = []
@@ -429,11 +428,7 @@ class QP:
             if metric_hook:
                 w = con.compute_metric(robot, dt)
                 if w is not None:
-                    if weighted:
-                        np.multiply(metric, w, out=metric)
-                    else:
-                        np.copyto(metric, w)
-                        weighted = True
+                    weights.append(w)
             if bounds_hook:
                 b = con.compute_bounds(robot, dt)
                 if b is not None and not (relax == "bounds" and b.relaxable):
@@ -446,9 +441,16 @@ class QP:
                 rows = con.compute_qp_equalities(robot, dt)
                 if rows is not None and rows.vector.size:
                     eq.append(rows)
-        if weighted:
+        metric = self.metric
+        if weights:  # the first product (or the cap of a single metric) writes the metric: no copy
             self._unit_metric = False
-            np.minimum(metric, self._metric_cap, out=metric)
+            if len(weights) == 1:
+                np.minimum(weights[0], self._metric_cap, out=metric)
+            else:
+                np.multiply(weights[0], weights[1], out=metric)
+                for w in weights[2:]:
+                    np.multiply(metric, w, out=metric)
+                np.minimum(metric, self._metric_cap, out=metric)
             np.multiply(metric, self._regularization, out=self._scratch)
             if mu:
                 np.add(self._scratch, mu, out=self._scratch)
