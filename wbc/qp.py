@@ -326,8 +326,10 @@ class QP:
         m, k = m_in + m_eq, self.nv + m_in + m_eq
         self.m_in, self.m_eq = m_in, m_eq
         self._C_m, self._bu_k, self._bl_k, self._up_m = self._C[:m], self._bu[:k], self._bl[:k], self._up[:m]
-        self._excess = np.empty(m)  # the rows' excess over their bounds at a solution (``_row_violation``)
-        self._excess_in, self._excess_eq = self._excess[:m_in], self._excess[m_in:]
+        # the rows' excess over their bounds at a solution, then the equalities' excess negated (``_row_violation``)
+        self._excess = np.empty(m + m_eq)
+        self._excess_m, self._excess_in = self._excess[:m], self._excess[:m_in]
+        self._excess_eq, self._excess_eq_neg = self._excess[m_in:m], self._excess[m:]
 
     def _grow_rows(self, rows: int) -> None:
         """Room for at least ``rows`` stacked least-squares rows, keeping those already written."""
@@ -553,12 +555,13 @@ class QP:
         excess = self._excess
         if not excess.size:
             return 0.0
-        np.dot(self._C_m, x, out=excess)
-        np.subtract(excess, self._up_m, out=excess)  # r − h; r − b for the equalities
+        np.dot(self._C_m, x, out=self._excess_m)
+        np.subtract(self._excess_m, self._up_m, out=self._excess_m)  # r − h; r − b for the equalities
         if slack is not None:
             np.subtract(self._excess_in, slack, out=self._excess_in)
-        if self.m_eq:  # |r − b|: both signs of an equality's error in the one reduction below
-            np.absolute(self._excess_eq, out=self._excess_eq)
+        if self.m_eq:  # b − r after r − b: both signs of an equality's error in the one reduction below (exact,
+            # and an in-place np.absolute on a one-row view costs twice this)
+            np.negative(self._excess_eq, out=self._excess_eq_neg)
         return max(0.0, float(np.maximum.reduce(excess)))  # ndarray.max costs a Python-level wrapper more
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
