@@ -98,7 +98,7 @@ class ObstacleConstraint(Constraint):
         self.reset()
         self._v_max = scene.robot.limits.velocity
         self._a_max = scene.robot.limits.acceleration
-        self._labels = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)  # gathered by index
+        self._labels = [f"{a}|{b}" for a, b in scene.pairs]
         self._dt = None
         self._zero, self._rest = np.array(0.0), np.array(-REST_PRODUCT)
         self._metric_penalty: PenaltyParameters | None = None
@@ -123,25 +123,24 @@ class ObstacleConstraint(Constraint):
     def _set_dt(self, dt: float) -> None:
         # Constants that meet arrays are 0-d arrays: a Python float operand costs a conversion per ufunc call.
         gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
-        self._gap_i = np.array(gap_i)
+        self._inv_gap = np.array(1.0 / gap_i)
         self._d_stop = np.array(self.d_s + self.lag_margin)  # d_stop, m
         self._d_i0 = np.array(self.d_i)
-        self._a_dt2 = self._a_max * (self.capacity_share * dt * dt)  # the share of each joint's box, per tick²
+        # Per joint, the share of its acceleration box (per tick²) and its velocity limit (per tick), as the two
+        # columns of one matrix: a and the fastest approach come from one product.
+        self._a_v_dt = np.stack((self._a_max * (self.capacity_share * dt * dt), self._v_max * dt), axis=1)
+        # The rows work with w = 2a_b = ξ²/(d_i − d_stop) (m per tick²), ξ·dt = min(gain·dt, √(min(a, deceleration·
+        # dt²)·(d_i − d_stop))): w = min(max(a, 1e-12), w_cap), without taking ξ and squaring it back.
+        xi_cap = min(math.sqrt(max(self.deceleration * dt * dt, 1e-12) * gap_i), self.gain * dt)
         self._a_floor = np.array(1e-12)
-        # ξ·dt = min(gain·dt, √(min(a, deceleration·dt²)·(d_i − d_stop))): √ and rounding are monotone, so the
-        # deceleration's cap is taken after the root, in one constant with gain·dt (the same floats).
-        self._xi_cap = np.array(min(math.sqrt(max(self.deceleration * dt * dt, 1e-12) * gap_i), self.gain * dt))
-        # The brake root in halves (powers of two: the same floats), with 2a_b = ξ²/(d_i − d_stop):
-        # B/2 = 2a_b·1/(8 j dt³) + ½ and brake = gap/(B/2 + √((B/2)² + gap/(2a_b))).
-        self._inv_gap = np.array(1.0 / gap_i)
+        self._w_cap = np.array(xi_cap * xi_cap / gap_i)
         self._jerk_eighth = np.array(0.125 / (self.jerk * dt**3))
         self._half = np.array(0.5)
-        self._v_dt = self._v_max * dt
         self._max_step = np.array(self.max_approach_speed * dt)
-        # Inside d_i, h ≤ damper ≤ its value at d = d_i and the cap of ξ·dt, in the same floats (every step is
+        # Inside d_i, h ≤ damper ≤ its value at d = d_i and w = w_cap, in the rows' own floats (every step is
         # monotone): when that is below the max approach step, the outside rows' cap holds for every row.
-        d_stop = self.d_s + self.lag_margin
-        self._cap_every_row = (self.d_i - d_stop) * float(self._xi_cap) / gap_i < self.max_approach_speed * dt
+        bound = (self._d_i0 - self._d_stop) * np.sqrt(self._w_cap * self._inv_gap)
+        self._cap_every_row = bool(bound < self._max_step)
         self._dt = dt
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
@@ -150,30 +149,27 @@ class ObstacleConstraint(Constraint):
             return None
         if dt != self._dt:
             self._set_dt(dt)
-        gap_i = self._gap_i
-        # a: the deceleration this row may count on, m per tick² (module docstring), floored above 0 so the
-        # brake root stays finite (a pair no joint moves gets no row: h ≥ fastest = 0).
-        speed = np.abs(jac)
-        xi = speed.dot(self._a_dt2)  # a (ndarray.dot: the @ operator costs ~0.3 us more)
-        np.maximum(xi, self._a_floor, out=xi)
-        # ξ·dt (``_set_dt``): following the damper asks ξ²/(d_i − d_stop) ≤ a on entry.
-        xi *= gap_i
-        np.sqrt(xi, out=xi)
-        np.minimum(xi, self._xi_cap, out=xi)
+        # a: the deceleration this row may count on, m per tick² (module docstring); w = 2a_b (``_set_dt``), its
+        # floor keeping the brake root finite (a pair no joint moves gets no row: h ≥ fastest = 0).
+        a_fastest = np.abs(jac).dot(self._a_v_dt)  # (ndarray.dot: the @ operator costs ~0.3 us more)
+        w = a_fastest[:, 0]
+        np.maximum(w, self._a_floor, out=w)
+        np.minimum(w, self._w_cap, out=w)
+        # damper ξ·dt·(d − d_stop)/(d_i − d_stop) = (d − d_stop)·√(w/(d_i − d_stop)): following it asks
+        # ξ²/(d_i − d_stop) ≤ a on entry.
         g = dist - self._d_stop
-        damper = g * xi
-        damper /= gap_i  # ξ·dt·(d − d_stop)/(d_i − d_stop)
+        damper = w * self._inv_gap
+        np.sqrt(damper, out=damper)
+        damper *= g
         # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
-        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick² (positive root, in the halves of
-        # ``_set_dt``; 0 for gap ≤ 0).
-        two_ab = xi * xi
-        two_ab *= self._inv_gap
+        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick², positive root gap/(B/2 + √((B/2)² +
+        # gap/(2a_b))) with B/2 = 2a_b/(8 j dt³) + ½ (0 for gap ≤ 0).
         np.maximum(g, self._zero, out=g)
-        half_b = two_ab * self._jerk_eighth
+        half_b = w * self._jerk_eighth
         half_b += self._half
-        root = g / two_ab
-        root += half_b * half_b
+        root = g / w
         np.sqrt(root, out=root)
+        np.hypot(half_b, root, out=root)  # √((B/2)² + gap/(2a_b)) in one call for three
         root += half_b
         brake = np.divide(g, root, out=root)
         # h = min(brake, damper): inside d_i the damper acts (negative below d_stop: separate); outside d_i this
@@ -183,7 +179,7 @@ class ObstacleConstraint(Constraint):
         # A pair needs a row where the damper acts or where braking could bind a fast approach (outside d_i,
         # kept only below the max approach step), and only if the velocity limits allow an approach that fast
         # at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
-        fastest = speed.dot(self._v_dt)
+        fastest = a_fastest[:, 1]
         if self._cap_every_row:
             np.minimum(fastest, self._max_step, out=fastest)
             keep = (h < fastest).nonzero()[0]
@@ -193,7 +189,8 @@ class ObstacleConstraint(Constraint):
             return None
         rows = jac.take(keep, axis=0)
         np.negative(rows, out=rows)
-        return Rows(rows, h.take(keep), tuple(self._labels[active.take(keep)].tolist()))
+        labels = self._labels
+        return Rows(rows, h.take(keep), tuple([labels[i] for i in active.take(keep).tolist()]))
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
