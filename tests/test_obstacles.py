@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -13,7 +14,7 @@ import pytest
 
 from wbc import obstacles
 from wbc.errors import ConfigError
-from wbc.obstacles import Obstacle, Scene, _contact_views, load_obstacles
+from wbc.obstacles import DistanceQuery, Obstacle, Scene, _contact_views, load_obstacles
 from wbc.robot import RobotModel
 
 TABLE = Path(__file__).resolve().parents[1] / "scenarios" / "obstacles" / "table.toml"
@@ -266,6 +267,24 @@ def test_stale_contact_views_are_rebuilt(robot):
     np.testing.assert_array_equal(again.active, fresh.active)
     np.testing.assert_array_equal(again.active_distance, fresh.active_distance)
     np.testing.assert_array_equal(again.active_jacobian, fresh.active_jacobian)
+
+
+def test_queries_built_without_init_equal_the_constructors(robot):
+    """``DistanceQuery._of`` (the queries' own constructor) sets the dataclass's fields, no more, no fewer: a
+    query and its copy through ``__init__`` agree in every field and every derived array."""
+    scene = Scene(robot, EVERY_SHAPE)
+    for q in (robot.q_home, random_q(robot, np.random.default_rng(3))):
+        query = scene.query(q)
+        assert query.active.size > 0
+        fields = {f.name: getattr(query, f.name) for f in dataclasses.fields(DistanceQuery)}
+        assert vars(query).keys() == fields.keys()
+        copy = DistanceQuery(**fields)
+        for name in ("active_normal", "active_points", "distance", "witness_a", "witness_b", "normal", "jacobian"):
+            np.testing.assert_array_equal(getattr(query, name), getattr(copy, name))
+        assert query.nearest() == copy.nearest()
+    empty = Scene(robot, [Obstacle("far", "sphere", np.array([5.0, 0.0, 1.0]), np.array([0.1]))],
+                  self_collision=False).query(robot.q_home)
+    assert vars(empty).keys() == fields.keys() and empty.active.size == 0
 
 
 def test_contact_views_reject_a_foreign_contact_layout():

@@ -221,6 +221,16 @@ class DistanceQuery:
     def jacobian(self) -> np.ndarray:
         return self._full(self.active_jacobian)
 
+    @classmethod
+    def _of(cls, active: np.ndarray, active_distance: np.ndarray, active_jacobian: np.ndarray, n_pairs: int,
+            contacts: np.ndarray, code: np.ndarray) -> DistanceQuery:
+        """The query of these fields, without the frozen ``__init__`` (one ``object.__setattr__`` per field,
+        ~0.4 us per query more)."""
+        query = object.__new__(cls)
+        query.__dict__.update(active=active, active_distance=active_distance, active_jacobian=active_jacobian,
+                              n_pairs=n_pairs, _contacts=contacts, _code=code)
+        return query
+
     def nearest(self, among: np.ndarray | None = None) -> int | None:
         """Index of the nearest pair (among the pair indices ``among`` if given), None if none is in the cutoff."""
         rows = np.arange(self.active.size) if among is None else np.flatnonzero(np.isin(self.active, among))
@@ -322,7 +332,7 @@ class Scene:
         mujoco.mj_collision(m, d)
         n = d.ncon
         if n == 0:
-            return DistanceQuery(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
+            return DistanceQuery._of(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
                                  len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
         # The views rest on MuJoCo writing its contacts at the start of the arena (``_contact_views``); one
         # value read through the bindings (~0.5 us) checks that this still holds, and rebuilds them if not.
@@ -352,7 +362,7 @@ class Scene:
         X[3:] *= C.take(_N_ROWS, axis=0)
         jacobian = X.T.dot(_POINT_ROWS.dot(self.robot.data.J))
         jacobian *= layout.support
-        return DistanceQuery(self._code_pair[layout.code], C[0], jacobian, len(self.pairs), C, layout.code)
+        return DistanceQuery._of(self._code_pair[layout.code], C[0], jacobian, len(self.pairs), C, layout.code)
 
     def _layout(self, geoms: np.ndarray) -> _ContactLayout:
         """The ``_ContactLayout`` of the contacts between ``geoms`` (ncon, 2), in MuJoCo's order."""
