@@ -193,6 +193,7 @@ def test_contact_views_follow_mujoco_from_a_first_query_without_contacts(robot):
         np.testing.assert_array_equal(scene._contact_values[:n, 1:4], contact.pos)
         np.testing.assert_array_equal(scene._contact_values[:n, 4:], contact.frame)
         np.testing.assert_array_equal(scene._contact_geoms[:n], contact.geom)
+        assert scene._collision_data.parena == n * scene._contact_bytes  # the arena holds the contacts alone
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         exact = mujoco.mj_geomDistance(m, d, int(scene._geom_a[k]), int(scene._geom_b[k]), scene.cutoff, fromto)
@@ -257,12 +258,13 @@ def test_contact_layouts_forgotten_when_full(robot, monkeypatch):
 
 
 def test_stale_contact_views_are_rebuilt(robot):
-    """Views that no longer show MuJoCo's contacts (as if it had moved them) are detected and rebuilt: the
-    query still returns the bindings' contacts."""
+    """Views that no longer show MuJoCo's contacts (as if it had moved them, so that the arena no longer holds
+    the contacts alone) are detected and rebuilt: the query still returns the bindings' contacts."""
     scene = Scene(robot, load_obstacles(TABLE))
     robot.update(robot.q_home)
     fresh = scene.query_current()
     scene._contact_values = np.full_like(scene._contact_values, 7.0)
+    scene._contact_bytes += 8
     again = scene.query_current()
     np.testing.assert_array_equal(again.active, fresh.active)
     np.testing.assert_array_equal(again.active_distance, fresh.active_distance)

@@ -287,6 +287,7 @@ class Scene:
         self._qpos = self._collision_data.qpos  # a view: one binding call less per query
         self._contact_values: np.ndarray | None = None  # ``_contact_views``, on the first query with contacts
         self._contact_geoms: np.ndarray | None = None
+        self._contact_bytes = 0  # sizeof(mjContact) once the views are built
         self._layouts: dict[bytes, _ContactLayout] = {}  # by the contacts' geom pairs, as bytes
         # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
@@ -334,10 +335,12 @@ class Scene:
         if n == 0:
             return DistanceQuery._of(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
                                  len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
-        # The views rest on MuJoCo writing its contacts at the start of the arena (``_contact_views``); one
-        # value read through the bindings (~0.5 us) checks that this still holds, and rebuilds them if not.
-        if self._contact_values is None or self._contact_values[0, 0] != d.contact.dist[0]:
+        # The views rest on MuJoCo writing its contacts at the start of the arena (``_contact_views``): they are
+        # rebuilt unless the arena holds just the n contacts. (d.parena is one int; reading a contact through the
+        # bindings builds a contact list, ~3 us in the tick.)
+        if d.parena != n * self._contact_bytes:
             self._contact_values, self._contact_geoms = _contact_views(d)
+            self._contact_bytes = self._contact_values.strides[0]
         geoms = self._contact_geoms[:n]
         key = geoms.tobytes()
         layout = self._layouts.get(key)
