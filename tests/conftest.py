@@ -29,6 +29,20 @@ def random_q(robot: RobotModel, rng: np.random.Generator, margin: float = 0.05) 
     return rng.uniform(lo, hi)
 
 
+def at_columns(robot, q0: np.ndarray, cols: np.ndarray,
+               f: Callable[[], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """x ↦ f() evaluated after ``robot.update`` at q0 with the entries ``cols`` replaced by x (for
+    ``central_difference`` over a chain's joints)."""
+
+    def at(x: np.ndarray) -> np.ndarray:
+        q = q0.copy()
+        q[cols] = x
+        robot.update(q)
+        return f()
+
+    return at
+
+
 def central_difference(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6) -> np.ndarray:
     """∂f/∂x by central differences; output shape f(x).shape + (len(x),)."""
     x = np.asarray(x, dtype=float)

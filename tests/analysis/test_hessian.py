@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import central_difference, random_q
+from tests.conftest import at_columns, central_difference, random_q
 from wbc.analysis.hessian import ChainHessian, kinematic_hessian
 from wbc.robot import Chain
 
@@ -18,12 +18,7 @@ def test_hessian_matches_finite_differences(robot, side, chain):
     for _ in range(5):
         q0 = random_q(robot, rng)
 
-        def jac(x, q0=q0):
-            q = q0.copy()
-            q[cols] = x
-            robot.update(q)
-            return robot.hand_jacobian(side, chain).copy()
-
+        jac = at_columns(robot, q0, cols, lambda: robot.hand_jacobian(side, chain).copy())
         H_fd = np.moveaxis(central_difference(jac, q0[cols]), -1, 0)  # (n, 6, n)
         robot.update(q0)
         H = kinematic_hessian(robot.hand_jacobian(side, chain))
@@ -61,12 +56,7 @@ def test_chain_hessian_differentiates_over_the_whole_path(robot, side, chain):
     for _ in range(3):
         q0 = random_q(robot, rng)
 
-        def jac(x, q0=q0):
-            q = q0.copy()
-            q[path] = x
-            robot.update(q)
-            return robot.hand_jacobian(side, chain).copy()
-
+        jac = at_columns(robot, q0, path, lambda: robot.hand_jacobian(side, chain).copy())
         H_fd = np.moveaxis(central_difference(jac, q0[path]), -1, 0)  # (p, 6, m)
         robot.update(q0)
         J_path = robot.jacobian(robot.hand_frame(side))[:, path]

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from tests.conftest import central_difference, random_q
+from tests.conftest import at_columns, central_difference, random_q
 from wbc.analysis.hessian import kinematic_hessian
 from wbc.analysis.manipulability import (
     force_ellipsoid,
@@ -97,12 +97,7 @@ def test_manipulability_gradient_matches_finite_differences(robot, rows, chain):
     for _ in range(5):
         q0 = random_q(robot, rng)
 
-        def w(x, q0=q0):
-            q = q0.copy()
-            q[cols] = x
-            robot.update(q)
-            return singular_value_product(robot.hand_jacobian("left", chain)[rows])
-
+        w = at_columns(robot, q0, cols, lambda: singular_value_product(robot.hand_jacobian("left", chain)[rows]))
         robot.update(q0)
         J = robot.hand_jacobian("left", chain)
         grad = manipulability_gradient(J[rows], kinematic_hessian(J)[:, rows, :])

@@ -131,6 +131,19 @@ class PoseObjective:
         self._sw, self._weight, self._gain, self._gain_sw = sw, task.weight, task.gain, task.gain * sw
 
 
+def pose_rows(robot: RobotModel, name: str, mode: str, frames: dict[str, str]) -> slice:
+    """The error rows of a pose task's ``mode``, after checking it and that every frame (by field name) exists;
+    an ``InputError`` naming the task's field otherwise."""
+    if mode not in POSE_ROWS:
+        raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
+    for field, frame in frames.items():
+        try:
+            robot.frame_id(frame)
+        except InputError as exc:
+            raise InputError(f"{name}.{field}: {exc}") from None
+    return POSE_ROWS[mode]
+
+
 def row_weights(position_weight: float | np.ndarray, orientation_weight: float | np.ndarray, rows: slice,
                 name: str) -> np.ndarray:
     """Per-row weights (k,) from a position and an orientation weight, each a number or (3,)."""
@@ -162,15 +175,9 @@ class FrameTask(Task):
                  orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", gain: float = 1.0,
                  lm_damping: float = 0.0, name: str | None = None) -> None:
         name = name or f"FrameTask({frame})"
-        if mode not in POSE_ROWS:
-            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
         self.frame = robot.hand_frame(frame) if frame in ("left", "right") else frame
-        try:
-            robot.frame_id(self.frame)
-        except InputError as exc:
-            raise InputError(f"{name}.frame: {exc}") from None
         self.mode = mode
-        self._rows = POSE_ROWS[mode]
+        self._rows = pose_rows(robot, name, mode, {"frame": self.frame})
         super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
                          name)
         self.p_world_target: np.ndarray | None = None

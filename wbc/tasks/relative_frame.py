@@ -24,7 +24,7 @@ import pinocchio as pin
 from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks.base import Objective, Task
-from wbc.tasks.frame import POSE_ROWS, PoseObjective, check_target, pose_error_and_jacobian, row_weights
+from wbc.tasks.frame import PoseObjective, check_target, pose_error_and_jacobian, pose_rows, row_weights
 
 
 class RelativeFrameTask(Task):
@@ -42,17 +42,10 @@ class RelativeFrameTask(Task):
                  root: str | None = None, gain: float = 1.0, lm_damping: float = 0.0,
                  name: str | None = None) -> None:
         name = name or "RelativeFrameTask"
-        if mode not in POSE_ROWS:
-            raise InputError(f"{name}.mode = {mode!r}: expected one of {list(POSE_ROWS)}")
         self.frame = frame or robot.hand_frame("right")
         self.root = root or robot.hand_frame("left")
-        for field in ("frame", "root"):
-            try:
-                robot.frame_id(getattr(self, field))
-            except InputError as exc:
-                raise InputError(f"{name}.{field}: {exc}") from None
         self.mode = mode
-        self._rows = POSE_ROWS[mode]
+        self._rows = pose_rows(robot, name, mode, {"frame": self.frame, "root": self.root})
         super().__init__(row_weights(position_weight, orientation_weight, self._rows, name), gain, lm_damping,
                          name)
         self.p_left_target: np.ndarray | None = None
