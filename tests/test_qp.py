@@ -42,7 +42,8 @@ def violation(x, C, bu, bl):
 @pytest.mark.parametrize("solver", [s for s in SOLVERS if s != "daqp"])
 def test_solvers_match_daqp_on_random_problems(solver):
     rng = np.random.default_rng(7)
-    reference, backend = make_backend("daqp", NV), make_backend(solver, NV)
+    # accuracy, not speed: a time limit far above the default, as the machine running the tests may be loaded
+    reference, backend = make_backend("daqp", NV), make_backend(solver, NV, time_limit=1.0)
     for trial in range(40):
         m_in = int(rng.integers(0, 30))
         problem = random_problem(rng, m_in=m_in)
@@ -144,16 +145,50 @@ def test_build_and_solve_respect_bounds_rows_and_metric(solver):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_infeasible_problem_is_reported_not_raised(solver):
+def test_infeasible_problem_is_reported_not_raised_and_hold_is_feasible(solver):
     qp = QP(2, solver)
-    rows = Rows(np.array([[1.0, 0.0]]), np.array([-1.0]))  # x0 <= -1 against x0 >= -0.1
-    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01)
+    rows = Rows(np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-0.05, -0.05]))  # x0 <= -0.05 and x0 >= 0.05
+    box = Box(np.full(2, -0.1), np.full(2, 0.1), rows)
+    qp.build(None, [Target(np.array([0.3, 0.02]))], [box], 0.01)
     result = qp.solve()
     assert not result.ok and np.all(result.x == 0.0)
-    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01, relax="rows")
-    relaxed = qp.solve()
-    assert relaxed.ok and relaxed.x[0] == pytest.approx(-0.1, abs=1e-6)  # the least violation the box allows
-    assert "soft rows" in relaxed.status
+    qp.build(None, [Target(np.array([0.3, 0.02]))], [box], 0.01, relax="acceleration")  # no relaxable box here
+    assert not qp.solve().ok
+    qp.build(None, [Target(np.array([0.3, 0.02]))], [box], 0.01, relax="hold")
+    held = qp.solve()
+    # the rows keep their sign (no approach) but accept Δq = 0; the free variable still follows its task
+    assert held.ok and held.x[0] == pytest.approx(0.0, abs=1e-6) and held.x[1] == pytest.approx(0.02, abs=1e-4)
+    assert np.all(rows.vector == -0.05)  # the constraint's own arrays are never written
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_row_never_asks_more_than_the_box_delivers(solver):
+    """x0 + x1 <= -0.5 is out of reach of the box [-0.1, 0.1]²: the row is floored at -0.2, the box's best."""
+    qp = QP(2, solver)
+    rows = Rows(np.array([[1.0, 1.0]]), np.array([-0.5]), ("brake",))
+    qp.build(None, [Target(np.array([0.05, 0.0]))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01)
+    result = qp.solve()
+    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.2, abs=1e-15)
+    assert result.ok
+    np.testing.assert_allclose(result.x, [-0.1, -0.1], atol=1e-6)
+    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1),
+                                               Rows(np.array([[1.0, 1.0]]), np.array([-0.15])))], 0.01)
+    assert qp.floored == 0 and qp.h[0] == -0.15  # within reach: unchanged
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_data_fails_before_the_solver(solver, bad, monkeypatch):
+    qp = QP(2, solver)
+    qp.build(None, [Target(np.array([bad, 0.0]))], [Box(np.full(2, -0.1), np.full(2, 0.1))], 0.01)
+    monkeypatch.setattr(qp._backend, "solve", lambda *args: pytest.fail("the solver saw non-finite data"))
+    result = qp.solve()
+    assert not result.ok and result.status == "non-finite QP data" and np.all(result.x == 0.0)
+
+
+def test_unknown_relax_level_names_the_field():
+    with pytest.raises(ConfigError, match="relax = 'rows'"):
+        QP(2).build(None, [], [], 0.01, relax="rows")
 
 
 class RowsOnly(Constraint):
@@ -201,14 +236,11 @@ def test_violation_is_the_largest_of_the_box_the_rows_and_both_signs_of_the_equa
         qp.build(None, [Target(np.zeros(3))], [con, box], 0.01)
         for _ in range(20):
             x = rng.uniform(-0.2, 0.2, 3)
-            slack = rng.uniform(0, 0.1, m_in)
             G, h = (con.ineq.matrix, con.ineq.vector) if m_in else (np.zeros((0, 3)), np.zeros(0))
             A, b = (con.eq.matrix, con.eq.vector) if m_eq else (np.zeros((0, 3)), np.zeros(0))
             box_part = max(np.max(-0.1 - x), np.max(x - 0.1))
             rows = np.r_[G @ x - h, np.abs(A @ x - b), 0.0].max()
             assert qp.violation(x) == pytest.approx(max(box_part, rows), rel=1e-14, abs=1e-18)
-            soft_rows = np.r_[G @ x - h - slack, np.abs(A @ x - b), 0.0].max()
-            assert qp.violation(x, slack) == pytest.approx(max(box_part, soft_rows), rel=1e-14, abs=1e-18)
 
 
 class Metric(Constraint):
@@ -239,12 +271,22 @@ def test_metric_weights_the_regulariser_and_resets_when_no_constraint_weights():
         np.testing.assert_array_equal(np.diag(qp.H), 1.0 + 2e-3 * np.array(metric))
 
 
-def test_relax_bounds_drops_only_relaxable_boxes():
+@pytest.mark.parametrize("relax", ["acceleration", "hold"])
+def test_relax_drops_only_relaxable_boxes(relax):
     qp = QP(2)
     keep = Box(np.full(2, -0.1), np.full(2, 0.1))
     drop = Box(np.full(2, 0.05), np.full(2, 0.06), relaxable=True)
-    qp.build(None, [Target(np.zeros(2))], [keep, drop], 0.01, relax="bounds")
+    qp.build(None, [Target(np.zeros(2))], [keep, drop], 0.01, relax=relax)
     np.testing.assert_array_equal(qp.lb, [-0.1, -0.1])
+    qp.build(None, [Target(np.zeros(2))], [keep, drop], 0.01)
+    np.testing.assert_array_equal(qp.lb, [0.05, 0.05])
+
+
+def test_hold_opens_a_box_beyond_the_current_position_to_zero():
+    qp = QP(2)
+    qp.build(None, [Target(np.zeros(2))], [Box(np.array([0.01, -0.1]), np.array([0.02, -0.05]))], 0.01, relax="hold")
+    np.testing.assert_array_equal(qp.lb, [0.0, -0.1])
+    np.testing.assert_array_equal(qp.ub, [0.02, 0.0])
 
 
 def test_unknown_solver_and_bad_settings_name_the_field():

@@ -35,3 +35,14 @@ def twist_from_wheel_speeds(wheels: np.ndarray, base: BaseGeometry) -> np.ndarra
     """[forward speed (m/s), yaw rate (rad/s)] from [left, right] wheel speeds (rad/s)."""
     left, right = np.asarray(wheels, dtype=float) * base.wheel_radius
     return np.array([0.5 * (left + right), (right - left) / base.track_width])
+
+
+def base_speed_limits(forward_max: float, yaw_rate_max: float, base: BaseGeometry) -> tuple[float, float]:
+    """The largest box |v| ≤ v_max, |ω| ≤ ω_max (m/s, rad/s) inside both the given limits and the wheels' limit.
+
+    A wheel turns at (v ∓ (b/2)ω)/r, so every corner of the box is within the wheel speed limit iff
+    v_max + (b/2)·ω_max ≤ r·ω_wheel (pitfalls.md: two limits each within it can still add up beyond it). Both
+    limits are scaled down by the same factor until that holds, keeping their ratio."""
+    wheel = base.wheel_radius * base.max_wheel_speed
+    scale = min(1.0, wheel / (forward_max + 0.5 * base.track_width * yaw_rate_max))
+    return forward_max * scale, yaw_rate_max * scale

@@ -13,15 +13,20 @@
 The base goes through Ruckig as two DoFs, its forward path length s and its yaw ψ, so the command is
 non-holonomic by construction: dq_base = [v cos ψ, v sin ψ, ω] and wheel speeds follow from (v, ω).
 
-Failure handling: any exception inside the tick (an ``InputError`` from a NaN target, a solver failure or
-infeasibility, a Ruckig error) is caught. An infeasible QP is solved again with the inequality rows made
-soft (their least violation with every box kept, so the motion stays one the smoother can follow), then
-without the acceleration box (Ruckig still limits the command's acceleration); if that fails too the command
-brakes: Ruckig's jerk-limited stop from the current command state, the stop the position filter verified on
-the previous tick, so it stays within the position limits too. Every such tick is flagged in
-``diagnostics`` and counted.
-Hard limits on the command: the smoother's safety filter brakes a joint whose time-optimal stop would leave
-its position limits (``Smoother.follow``), so the Ruckig output never crosses a limit it started inside.
+What gives way, in order (``wbc.qp``): the tasks (costs) always; then, if the QP is infeasible, the
+acceleration box ('acceleration', Ruckig still limits the command's acceleration), then the rows' and the
+position box's demand to move ('hold': Δq = 0 is allowed, which is always feasible). Position limits,
+obstacle and self-collision stop distances, wheel speeds and the non-holonomic row never give way. If the
+solver still fails (non-finite data, an iteration or time cap), the command brakes: Ruckig's jerk-limited stop
+from the current command state, the stop the filters below accepted on the previous tick. Any exception
+inside the tick (an ``InputError`` from a NaN target, a Ruckig error) brakes the same way. Every such tick is
+flagged in ``diagnostics`` and counted.
+
+Hard limits on the command (``Smoother.follow``): a joint whose time-optimal stop would leave its position
+limits brakes, and so do the joints of any obstacle or self-collision pair whose stop would come within its
+stop distance (``ObstacleConstraint.stop_check``, the guard), so the Ruckig output never crosses a limit it
+started inside nor a stop distance it started outside. The smoother's forward and yaw limits lie inside the
+wheels' limit (``base_speed_limits``), so the command's wheel speeds never exceed it.
 
 Configuration is data: ``ControllerConfig`` (and nested configs) load from a dict or TOML, errors name the
 field. ``reset()`` returns the controller to its just-built state, so runs are repeatable and cheap.
@@ -42,13 +47,13 @@ import numpy as np
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
-from wbc.base_kinematics import wheel_speeds
+from wbc.base_kinematics import base_speed_limits, wheel_speeds
 from wbc.constraints.base import Constraint
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 from wbc.errors import ConfigError, WbcError
-from wbc.qp import QP, SOLVERS
+from wbc.qp import QP, RELAX_LEVELS, SOLVERS
 from wbc.robot import Chain, RobotModel
 from wbc.smoothing import Smoother
 from wbc.state import Command, RobotState
@@ -111,11 +116,12 @@ class ControllerConfig:
 
     dt: control period (s). solver: one of ``wbc.qp.SOLVERS``. regularization: ε of ε‖Δq‖²_W.
     metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
+    solve_time_limit: the longest an OSQP solve may run, s (daqp and ProxQP are bounded by iteration caps).
     velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.
     jerk_box: add the jerk box to ``AccelerationLimit`` (off: Ruckig limits jerk; measured with the box on,
     the QP and Ruckig's zero-target-acceleration profile slow each other's braking).
     wheel_limits: add the wheel-speed rows of ``NonHolonomicBase``. relax_on_infeasible: retry an
-    infeasible QP with relaxed rows, then without the acceleration box, before braking.
+    infeasible QP without the acceleration box, then with hold rows (``wbc.qp.RELAX_LEVELS``), before braking.
     diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
     similarity index; ~1.2 ms on the benchmark machine) every N ticks, 0 = never.
     chain: the hand chain of the manipulability diagnostics (method.md 11.1).
@@ -133,6 +139,7 @@ class ControllerConfig:
     regularization: float = 1e-3
     metric_cap: float = 1e4
     tolerance: float = 1e-6
+    solve_time_limit: float = 5e-3
     velocity_scale: float = 1.0
     acceleration_scale: float = 1.0
     jerk_box: bool = False
@@ -151,6 +158,8 @@ class ControllerConfig:
                self.regularization, "a positive number")
         _check(np.isfinite(self.metric_cap) and self.metric_cap >= 1, "metric_cap", self.metric_cap, "a number >= 1")
         _check(np.isfinite(self.tolerance) and self.tolerance > 0, "tolerance", self.tolerance, "a positive number")
+        _check(np.isfinite(self.solve_time_limit) and self.solve_time_limit > 0, "solve_time_limit",
+               self.solve_time_limit, "a positive duration in seconds")
         for name in ("velocity_scale", "acceleration_scale"):
             value = getattr(self, name)
             _check(np.isfinite(value) and 0 < value <= 1, name, value, "a number in (0, 1]")
@@ -235,7 +244,8 @@ class Controller:
         dt, solver: override the config's values when given. config: ``ControllerConfig``.
 
     Counters: ``ticks``, ``failures`` (braking ticks), ``relaxed`` (ticks that needed a relaxed QP),
-    ``held`` (joint-ticks braked by the smoother's position filter).
+    ``held`` (DoF-ticks braked by the smoother's filters), ``floored`` (ticks with a row floored at what the
+    box can deliver, ``wbc.qp``), ``guarded`` (ticks on which the obstacle stop check braked DoFs).
     """
 
     def __init__(self, robot: RobotModel, tasks: Sequence[Task], constraints: Sequence[Constraint],
@@ -258,11 +268,9 @@ class Controller:
         lim = robot.limits
         self._q_min, self._q_max = lim.q_min[self._joints], lim.q_max[self._joints]
         if self._base is not None:
-            # Smoother DoFs: [forward path s, yaw ψ, joints]. Forward limits from base_x and the wheels.
-            g = robot.description.base
+            # Smoother DoFs: [forward path s, yaw ψ, joints]; the forward and yaw limits keep the wheels in theirs.
             bx, _, byaw = self._base
-            v_fwd = min(lim.velocity[bx], g.wheel_radius * g.max_wheel_speed)
-            v_yaw = min(lim.velocity[byaw], 2 * g.wheel_radius * g.max_wheel_speed / g.track_width)
+            v_fwd, v_yaw = base_speed_limits(lim.velocity[bx], lim.velocity[byaw], robot.description.base)
             v = np.r_[v_fwd, v_yaw, lim.velocity[self._joints]]
             a = np.r_[lim.acceleration[bx], lim.acceleration[byaw], lim.acceleration[self._joints]]
             j = np.r_[lim.jerk[bx], lim.jerk[byaw], lim.jerk[self._joints]]
@@ -277,7 +285,12 @@ class Controller:
         self._target_joints = self._target[self._offset:]
         self._geometry = robot.description.base
         self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
-                     self.config.tolerance, self._gain_cap())
+                     self.config.tolerance, self._gain_cap(), self.config.solve_time_limit)
+        # Smoother DoF of each joint (nv,): the base x and y move along the path s, yaw is ψ.
+        self._dof_of_joint = np.empty(nv, dtype=int)
+        self._dof_of_joint[joints] = np.arange(self._offset, self._offset + joints.size)
+        if self._base is not None:
+            self._dof_of_joint[list(self._base)] = (0, 0, 1)
         self.reset()
 
     # -- run control -------------------------------------------------------------------------------
@@ -290,9 +303,9 @@ class Controller:
         """Forget the run: smoother state, constraint histories, counters, solver workspace."""
         self._started = False
         self._path = 0.0
-        self.ticks = self.failures = self.relaxed = self.held = 0
+        self.ticks = self.failures = self.relaxed = self.held = self.floored = self.guarded = 0
         self.qp = QP(self.robot.nv, self.config.solver, self.config.regularization, self.config.metric_cap,
-                     self.config.tolerance, self._gain_cap())
+                     self.config.tolerance, self._gain_cap(), self.config.solve_time_limit)
         for con in self.constraints:
             con.reset()
 
@@ -355,7 +368,8 @@ class Controller:
             command = self._brake(q, state)
         # A dict literal: ~0.2 us cheaper than update() with keywords.
         diagnostics |= {"ok": not command.braking, "ticks": self.ticks, "failures": self.failures,
-                        "relaxed": self.relaxed, "held": self.held, "tick_time_us": 1e6 * (time.perf_counter() - start)}
+                        "relaxed": self.relaxed, "held": self.held, "floored": self.floored, "guarded": self.guarded,
+                        "tick_time_us": 1e6 * (time.perf_counter() - start)}
         command.diagnostics = diagnostics
         return command
 
@@ -366,17 +380,16 @@ class Controller:
         solve_time = result.solve_time
         if not result.ok and self.config.relax_on_infeasible:
             self.relaxed += 1
-            for relax in ("rows", "bounds"):
+            for relax in RELAX_LEVELS:
                 diagnostics["flags"].append(f"relaxed_{relax}")
                 qp.build(self.robot, self.tasks, self.constraints, self.dt, relax=relax)
                 result = qp.solve()
                 solve_time += result.solve_time
                 if result.ok:
-                    if qp.slack.size:  # which rows gave way, by how much (units of Δq)
-                        labels = qp.labels
-                        diagnostics["soft_rows"] = {labels[i]: float(qp.slack[i])
-                                                    for i in np.flatnonzero(qp.slack > 1e-9)}
                     break
+        if qp.floored:
+            self.floored += 1
+            diagnostics["floored_rows"] = qp.floored
         diagnostics |= {"qp_status": result.status, "solve_time_us": 1e6 * solve_time, "violation": result.violation}
         if not result.ok:
             raise SolveError(result.status)
@@ -393,7 +406,8 @@ class Controller:
             qj = q[self._joints]
             np.minimum(self._q_min, qj, out=self._lower_joints)
             np.maximum(self._q_max, qj, out=self._upper_joints)
-            stopped = sm.follow(self._target_velocity(q, step), self._lower, self._upper)
+            stopped = sm.follow(self._target_velocity(q, step), self._lower, self._upper,
+                                self._stop_guard if self._guards else None)
             self.held += np.count_nonzero(stopped)  # a third of the cost of stopped.any()
         position, velocity = sm.position, sm.velocity
         nv = self.robot.nv
@@ -418,7 +432,64 @@ class Controller:
         for con in self.constraints:
             con.observe(step_cmd)
         # Positional (t, q, dq, wheel_speeds, braking): keywords cost a dataclass __init__ ~0.3 us more.
-        return Command(t + self.dt, q_cmd, dq_cmd, wheels, braking)
+        return Command(_finite_time(t) + self.dt, q_cmd, dq_cmd, wheels, braking)
+
+    @property
+    def _guards(self) -> list[Constraint]:
+        """The constraints with a stop check (``ObstacleConstraint.stop_check``)."""
+        return [con for con in self.constraints if hasattr(con, "stop_check")]
+
+    def _stop_guard(self, smoother: Smoother, start: np.ndarray) -> np.ndarray | None:
+        """The smoother's guard (``wbc.smoothing``): the DoFs (mask (n,)) to brake so that every stop check
+        accepts the time-optimal stop from the smoother's state, None if they all do. The checks work from the
+        measured q, so the joints' displacements are taken from it (the base's path from ``start`` (n,), the
+        previous command); a cheap excursion box first, then samples of the stop itself."""
+        start = start.copy()
+        start[self._offset:] = self.robot.q[self._joints]
+        reach = smoother.stop_reach()
+        step = smoother.position - start
+        low, high = self._joint_ranges(step - reach, step + reach)
+        guards = self._guards
+        if all(con.surely_clear(self.robot, low, high) for con in guards):
+            return None
+        path = self.robot.q + self._joint_path(smoother.stop_path() - start)
+        joints = None
+        for con in guards:
+            mask = con.stop_check(self.robot, path)
+            if mask is not None:
+                joints = mask if joints is None else joints | mask
+        if joints is None:
+            return None
+        self.guarded += 1
+        brake = np.zeros(smoother.n, dtype=bool)
+        brake[self._dof_of_joint[joints]] = True
+        return brake
+
+    def _joint_path(self, path: np.ndarray) -> np.ndarray:
+        """Joint displacements (k, nv) of smoother displacements (k, n): the base's path along its heading."""
+        out = np.empty((path.shape[0], self.robot.nv))
+        out[:, self._joints] = path[:, self._offset:]
+        if self._base is not None:
+            bx, by, byaw = self._base
+            yaw = float(self.robot.q[byaw])
+            out[:, bx], out[:, by] = math.cos(yaw) * path[:, 0], math.sin(yaw) * path[:, 0]
+            out[:, byaw] = path[:, 1]
+        return out
+
+    def _joint_ranges(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint displacement ranges (nv,) of smoother displacement ranges [low, high] (n,): the base's path
+        range along its heading (x and y bounded apart, a conservative box), yaw and joints as they are."""
+        nv = self.robot.nv
+        low_q, high_q = np.empty(nv), np.empty(nv)
+        low_q[self._joints], high_q[self._joints] = low[self._offset:], high[self._offset:]
+        if self._base is not None:
+            bx, by, byaw = self._base
+            yaw = float(self.robot.q[byaw])
+            for i, axis in ((bx, math.cos(yaw)), (by, math.sin(yaw))):
+                a, b = axis * low[0], axis * high[0]
+                low_q[i], high_q[i] = min(a, b), max(a, b)
+            low_q[byaw], high_q[byaw] = low[1], high[1]
+        return low_q, high_q
 
     def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
         if q is None:  # the state itself is unusable: continue from the last command (or the model's q)

@@ -284,6 +284,7 @@ class Scene:
             pair.geomname1, pair.geomname2, pair.margin = a, b, self.cutoff
         self._collision_model = spec.compile()
         self._collision_data = mujoco.MjData(self._collision_model)
+        self._check_data = mujoco.MjData(self._collision_model)  # ``pair_distances``, apart from the query's views
         self._qpos = self._collision_data.qpos  # a view: one binding call less per query
         self._contact_values: np.ndarray | None = None  # ``_contact_views``, on the first query with contacts
         self._contact_geoms: np.ndarray | None = None
@@ -366,6 +367,20 @@ class Scene:
         jacobian = X.T.dot(_POINT_ROWS.dot(self.robot.data.J))
         jacobian *= layout.support
         return DistanceQuery._of(self._code_pair[layout.code], C[0], jacobian, len(self.pairs), C, layout.code)
+
+    def pair_distances(self, q: np.ndarray) -> np.ndarray:
+        """Signed distance (P,) of every pair at q (nq,), +inf beyond the cutoff: the query's mj_collision without
+        witness points or Jacobians, and without touching the robot model (checks of configurations ahead)."""
+        m, d = self._collision_model, self._check_data
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        out = np.full(len(self.pairs), np.inf)
+        if d.ncon:
+            contact = d.contact
+            codes = self._code_pair.take(self._code_flat.take(contact.geom.dot(self._geom_stride)))
+            np.minimum.at(out, codes, contact.dist)
+        return out
 
     def _layout(self, geoms: np.ndarray) -> _ContactLayout:
         """The ``_ContactLayout`` of the contacts between ``geoms`` (ncon, 2), in MuJoCo's order."""

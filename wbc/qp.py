@@ -17,6 +17,17 @@ Solvers (``SOLVERS``), each through its own API with a reused workspace and prea
 - ``proxqp``: proxsuite dense ProxQP with box constraints, eps_abs = 1e-9.
 Every solution is checked: the box is enforced exactly by clipping and any row violated by more than
 ``tolerance`` (1e-6) makes the solve a failure, so a hard constraint is never broken by more than that.
+
+Bounded and validated: non-finite data (H, c, rows, bounds) fails the solve before any solver sees it (ProxQP
+iterated for minutes on inf data and reported a NaN target as solved, pitfalls.md); every solver runs under
+an iteration cap and OSQP under a time limit (``TIME_LIMIT``), so a solve ends within milliseconds.
+
+What gives way (``build``'s ``relax``): tasks are costs, so they give way first, always. No inequality row asks
+more than the merged box can deliver along it: h is floored at min over the box of G Δq (a damper row cannot
+demand a deceleration the acceleration box does not have; the command's stop check holds the distance, see
+``wbc.controller``). If the rows still conflict with the boxes, 'acceleration' drops the relaxable boxes,
+then 'hold' also lets every row and the position box accept Δq = 0 (no approach, no recovery step), which
+is always feasible. Rows are never soft: obstacle, self-collision and wheel rows hold in every level.
 """
 
 from __future__ import annotations
@@ -37,12 +48,16 @@ from wbc.tasks.base import Objective, Task
 
 SOLVERS = ("daqp", "osqp", "proxqp")
 INF = 1e20  # what the solvers read as "unbounded"
-# Price of the row slacks of the soft-rows fallback (rows are in metres of approach per tick, ~1e-4; task
-# costs are ~1e-4 a tick, their duals < 1): the linear price is an exact penalty, so a row gives way only where
-# the boxes leave no choice; the small quadratic keeps H positive definite and the ADMM solver well conditioned.
-SLACK_LINEAR = 1e2
-SLACK_QUADRATIC = 1.0
-_NO_SLACK = np.zeros(0)  # ``QP.slack`` of a solve without soft rows; shared, as it has no entries to write
+RELAX_LEVELS = ("acceleration", "hold")  # ``QP.build``'s fallbacks, in the order the controller tries them
+# Per-solve caps. An active-set solve of nv variables and m rows needs at most a few (nv + m) iterations; the
+# ADMM and proximal solvers converge on this problem in well under a hundred (measured), so the caps only cut
+# runaway solves short. ``QP.time_limit`` (s) bounds the ADMM solve (OSQP's own limit); the others' iteration
+# caps bound them (measured: ProxQP ~5 us an inner iteration here, daqp a few us an active-set change).
+DAQP_ITERATIONS = 1000
+OSQP_ITERATIONS = 4000
+PROXQP_ITERATIONS = 200
+PROXQP_INNER_ITERATIONS = 50
+TIME_LIMIT = 5e-3
 # ±INF as 0-d arrays: a ufunc converts a Python float operand on every call (~0.2 us at this size)
 _INF, _NEG_INF = np.array(INF), np.array(-INF)
 
@@ -64,8 +79,9 @@ class _Backend:
     bounds stacked as daqp reads them: ``bu`` = [ub; u] and ``bl`` = [lb; l], each (nv + m,); the last
     ``n_eq`` rows are the equalities."""
 
-    def __init__(self, nv: int) -> None:
+    def __init__(self, nv: int, time_limit: float = TIME_LIMIT) -> None:
         self.nv = nv
+        self.time_limit = time_limit
 
     def solve(self, H: np.ndarray, c: np.ndarray, C: np.ndarray, bu: np.ndarray, bl: np.ndarray,
               n_eq: int) -> tuple[np.ndarray | None, str]:
@@ -76,8 +92,8 @@ class _Daqp(_Backend):
     """daqp.solve on the stacked bound vectors as given (the QP writes them in place); equality rows by
     ``sense`` 5."""
 
-    def __init__(self, nv: int) -> None:
-        super().__init__(nv)
+    def __init__(self, nv: int, time_limit: float = TIME_LIMIT) -> None:
+        super().__init__(nv, time_limit)
         self._sense = np.zeros(0, dtype=np.int32)
         self._n_eq = 0
 
@@ -89,15 +105,15 @@ class _Daqp(_Backend):
             sense = self._sense = np.zeros(bu.size, dtype=np.int32)
             sense[bu.size - n_eq:] = 5
             self._n_eq = n_eq
-        x, _, flag, _ = daqp.solve(H, c, C, bu, bl, sense)
+        x, _, flag, _ = daqp.solve(H, c, C, bu, bl, sense, iter_limit=DAQP_ITERATIONS)
         return (x if flag == 1 else None), f"daqp exitflag {flag}"
 
 
 class _Osqp(_Backend):
     """OSQP with a dense, fixed sparsity pattern: constraints [I; C padded to ``capacity`` rows]."""
 
-    def __init__(self, nv: int, capacity: int = 32) -> None:
-        super().__init__(nv)
+    def __init__(self, nv: int, time_limit: float = TIME_LIMIT, capacity: int = 32) -> None:
+        super().__init__(nv, time_limit)
         self._solver = None
         self._capacity = 0
         rows, cols = np.triu_indices(nv)
@@ -121,8 +137,8 @@ class _Osqp(_Backend):
         self._l, self._u = np.full(n + cap, -INF), np.full(n + cap, INF)
         self._solver = osqp.OSQP()
         self._solver.setup(self._P, np.zeros(n), A, self._l, self._u, verbose=False, eps_abs=1e-9, eps_rel=0.0,
-                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, max_iter=20000,
-                           warm_starting=True, adaptive_rho=True)
+                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, max_iter=OSQP_ITERATIONS,
+                           time_limit=self.time_limit, warm_starting=True, adaptive_rho=True)
         self._status_ok = osqp.SolverStatus.OSQP_SOLVED
 
     def solve(self, H, c, C, bu, bl, n_eq):
@@ -146,8 +162,8 @@ class _Osqp(_Backend):
 class _Proxqp(_Backend):
     """proxsuite dense ProxQP with box constraints; rows padded to a capacity, equalities as l = u."""
 
-    def __init__(self, nv: int, capacity: int = 32) -> None:
-        super().__init__(nv)
+    def __init__(self, nv: int, time_limit: float = TIME_LIMIT, capacity: int = 32) -> None:
+        super().__init__(nv, time_limit)
         self._qp = None
         self._capacity = capacity
 
@@ -160,7 +176,8 @@ class _Proxqp(_Backend):
             self._capacity = max(m, self._capacity)
             self._qp = proxsuite.proxqp.dense.QP(n, 0, self._capacity, True)
             s = self._qp.settings
-            s.eps_abs, s.eps_rel, s.max_iter, s.verbose = 1e-9, 0.0, 10000, False
+            s.eps_abs, s.eps_rel, s.verbose = 1e-9, 0.0, False
+            s.max_iter, s.max_iter_in = PROXQP_ITERATIONS, PROXQP_INNER_ITERATIONS
             s.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             self._C = np.zeros((self._capacity, n))
             self._l, self._u = np.full(self._capacity, -INF), np.full(self._capacity, INF)
@@ -181,10 +198,10 @@ class _Proxqp(_Backend):
         return (np.array(self._qp.results.x) if ok else None), f"proxqp {self._qp.results.info.status.name}"
 
 
-def make_backend(name: str, nv: int) -> _Backend:
+def make_backend(name: str, nv: int, time_limit: float = TIME_LIMIT) -> _Backend:
     if name not in SOLVERS:
         raise ConfigError(f"solver = {name!r}: expected one of {list(SOLVERS)}")
-    return {"daqp": _Daqp, "osqp": _Osqp, "proxqp": _Proxqp}[name](nv)
+    return {"daqp": _Daqp, "osqp": _Osqp, "proxqp": _Proxqp}[name](nv, time_limit)
 
 
 def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.ndarray] | None = None
@@ -255,20 +272,23 @@ class QP:
         regularization: ε of ε‖Δq‖²_W (cost per rad² of step); keeps H positive definite.
         metric_cap: upper cap of each W entry, so a joint at its limit cannot make H ill-conditioned.
         tolerance: largest accepted violation of a row by the returned solution (units of Δq).
+        time_limit: the longest an OSQP solve may run, s (``TIME_LIMIT``); an expired solve fails.
         gain_cap: the largest effective task gain (fraction of a task's error closed per tick); a task with a
             higher ``gain`` has its linear term scaled down to it, unless the task sets ``rate_limited`` False
             (see ``ControllerConfig.max_task_rate``). None: no cap.
     """
 
     def __init__(self, nv: int, solver: str = "daqp", regularization: float = 1e-3, metric_cap: float = 1e4,
-                 tolerance: float = 1e-6, gain_cap: float | None = None) -> None:
+                 tolerance: float = 1e-6, gain_cap: float | None = None, time_limit: float = TIME_LIMIT) -> None:
         if not (np.isfinite(regularization) and regularization > 0):
             raise ConfigError(f"regularization = {regularization!r}: expected a positive number")
         if not (np.isfinite(metric_cap) and metric_cap >= 1):
             raise ConfigError(f"metric_cap = {metric_cap!r}: expected a number >= 1")
         self.nv = nv
         self.solver = solver
-        self._backend = make_backend(solver, nv)
+        if not (np.isfinite(time_limit) and time_limit > 0):
+            raise ConfigError(f"time_limit = {time_limit!r}: expected a positive duration in seconds")
+        self._backend = make_backend(solver, nv, time_limit)
         self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
         if gain_cap is not None and not (np.isfinite(gain_cap) and 0 < gain_cap):
             raise ConfigError(f"gain_cap = {gain_cap!r}: expected a positive number or None")
@@ -282,9 +302,7 @@ class QP:
         self._allocate_rows(16)
         self._ub_solver.fill(INF)
         self._lb_solver.fill(-INF)
-        self._relax: str | None = None
-        self.slack = np.zeros(0)  # row slacks (m_in,) of the last soft-rows solve
-        self._soft_backends: dict[int, _Backend] = {}
+        self.floored = 0  # rows of the last build whose bound was raised to what the box can deliver
         self._ineq: list[Rows] = []
         self._H_diag = _diagonal_view(self.H)
         self._scratch = np.empty(nv)
@@ -328,7 +346,7 @@ class QP:
         self._C_m, self._bu_k, self._bl_k, self._up_m = self._C[:m], self._bu[:k], self._bl[:k], self._up[:m]
         # the rows' excess over their bounds at a solution, then the equalities' excess negated (``_row_violation``)
         self._excess = np.empty(m + m_eq)
-        self._excess_m, self._excess_in = self._excess[:m], self._excess[:m_in]
+        self._excess_m = self._excess[:m]
         self._excess_eq, self._excess_eq_neg = self._excess[m_in:m], self._excess[m:]
 
     def _grow_rows(self, rows: int) -> None:
@@ -373,12 +391,14 @@ class QP:
 
         The tasks' least-squares terms (``Objective.least_squares``) are stacked into rows A (m, nv) and a
         residual r (m,), so H = AᵀA + Σ other terms' H + diag(ε·W + Σμ) and c = Aᵀr + Σ other terms' c.
+        Each inequality bound is floored at what the merged box can deliver along its row (``_floor_rows``).
 
-        ``relax`` (the fallbacks when the full problem is infeasible): 'rows' makes the inequality rows soft,
-        G Δq − s ≤ h with slacks s ≥ 0 priced ``SLACK_LINEAR``·Σs + ½``SLACK_QUADRATIC``·‖s‖² (the least
-        violation of the rows while every box holds, so the motion stays one the smoother can follow);
-        'bounds' drops the relaxable bounds (the acceleration box) and lets every row accept Δq = 0 (h ≥ 0).
+        ``relax`` (``RELAX_LEVELS``, the fallbacks when the full problem is infeasible): 'acceleration' drops
+        the relaxable bounds (the acceleration box); 'hold' drops them too and lets every inequality row and
+        the box accept Δq = 0 (h ≥ 0, lb ≤ 0 ≤ ub), which makes the problem feasible whatever the state.
         """
+        if relax is not None and relax not in RELAX_LEVELS:
+            raise ConfigError(f"relax = {relax!r}: expected None or one of {list(RELAX_LEVELS)}")
         H, c, diag = self.H, self.c, self._H_diag
         cap = self.gain_cap
         rows, residual = self._rows, self._residual
@@ -433,7 +453,7 @@ class QP:
                     weights.append(w)
             if bounds_hook:
                 b = con.compute_bounds(robot, dt)
-                if b is not None and not (relax == "bounds" and b.relaxable):
+                if b is not None and not (relax is not None and b.relaxable):
                     bounds.append(b)
             if ineq_hook:
                 rows = con.compute_qp_inequalities(robot, dt)
@@ -462,13 +482,33 @@ class QP:
                 metric.fill(1.0)
                 self._unit_metric = True
             np.add(diag, self._regularization if not mu else self.regularization + mu, out=diag)
-        self._stack(ineq, eq, relax)  # first: it may reallocate the bound vectors
+        self._stack(ineq, eq)  # first: it may reallocate the bound vectors
         lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
+        if relax == "hold":
+            np.minimum(lb, 0.0, out=lb)
+            np.maximum(ub, 0.0, out=ub)
         np.maximum(lb, _NEG_INF, out=self._lb_solver)  # what the solvers read as unbounded
         np.minimum(ub, _INF, out=self._ub_solver)
-        self._relax = relax
+        self._floor_rows(hold=relax == "hold")
 
-    def _stack(self, ineq: list[Rows], eq: list[Rows], relax: str | None) -> None:
+    def _floor_rows(self, hold: bool) -> None:
+        """Raise each inequality bound h_i to min over the box of G_i Δq, the most the box can do along the row
+        (a row asking more is infeasible alone; the hardest braking the box allows is the best step there);
+        with ``hold`` also to 0. Counts the raised rows in ``floored``."""
+        m_in = self.m_in
+        if not m_in:
+            self.floored = 0
+            return
+        G, h = self._C[:m_in], self._up[:m_in]
+        reach = np.minimum(G * self._lb_solver, G * self._ub_solver).sum(axis=1)
+        if hold:
+            np.maximum(reach, 0.0, out=reach)
+        raised = reach > h
+        self.floored = int(np.count_nonzero(raised))
+        if self.floored:
+            np.maximum(h, reach, out=h)
+
+    def _stack(self, ineq: list[Rows], eq: list[Rows]) -> None:
         m_in = 0
         for r in ineq:
             m_in += r.vector.size
@@ -487,8 +527,6 @@ class QP:
         self._ineq = ineq  # their labels are only read by diagnostics (``labels``)
         if m_in > self._lo_unbounded:  # else lo[:m_in] is -INF from a past build
             lo[:m_in] = -INF
-        if relax == "bounds":
-            np.maximum(up[:m_in], 0.0, out=up[:m_in])
         for r in eq:
             n = r.vector.size
             C[k:k + n] = r.matrix
@@ -502,13 +540,10 @@ class QP:
     def solve(self) -> QPResult:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
         start = time.perf_counter()
-        slack = None
-        self.slack = _NO_SLACK
+        if not self._finite_data():
+            return QPResult(np.zeros(self.nv), False, "non-finite QP data", float("inf"), time.perf_counter() - start)
         try:
-            if self._relax == "rows" and self.m_in:
-                x, slack, status = self._solve_soft()
-            else:
-                x, status = self._backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
+            x, status = self._backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
@@ -517,48 +552,28 @@ class QP:
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
         # exact on the box (merge_bounds never leaves lb > ub); iterative solvers may sit 1e-9 outside
         np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
-        violation = self._row_violation(x, slack)  # the box holds exactly now: only the rows can be violated
+        violation = self._row_violation(x)  # the box holds exactly now: only the rows can be violated
         if violation > self.tolerance:
             return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)
         return QPResult(x, True, status, violation, elapsed)
 
-    def _solve_soft(self) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-        """The 'rows' fallback: variables [Δq; s] (nv + m_in), rows [G −I; A 0], s ≥ 0 (see ``build``)."""
-        nv, m_in, m_eq = self.nv, self.m_in, self.m_eq
-        n = nv + m_in
-        backend = self._soft_backends.get(n)
-        if backend is None:
-            backend = self._soft_backends[n] = make_backend(self.solver, n)
-        H = np.zeros((n, n))
-        H[:nv, :nv] = self.H
-        H[range(nv, n), range(nv, n)] = SLACK_QUADRATIC
-        c = np.concatenate((self.c, np.full(m_in, SLACK_LINEAR)))
-        C = np.zeros((m_in + m_eq, n))
-        C[:, :nv] = self._C_m
-        C[range(m_in), range(nv, n)] = -1.0
-        bu = np.concatenate((self._ub_solver, np.full(m_in, INF), self._up[: m_in + m_eq]))
-        bl = np.concatenate((self._lb_solver, np.zeros(m_in), self._lo[: m_in + m_eq]))
-        z, status = backend.solve(H, c, C, bu, bl, m_eq)
-        if z is None:
-            return None, None, status
-        slack = np.maximum(z[nv:], 0.0)
-        self.slack = slack
-        return np.array(z[:nv]), slack, f"{status}; soft rows, largest slack {slack.max():.2e}"
+    def _finite_data(self) -> bool:
+        """Whether H, c, the rows and their bounds are all finite (a sum is finite iff every entry is, barring
+        overflow, which is as unusable): a solver must never see inf or NaN."""
+        total = self.H.sum() + self.c.sum() + self._C_m.sum() + self._bu_k.sum() + self._bl_k.sum()
+        return math.isfinite(total)
 
-    def violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
-        """Largest violation of the bounds and rows by x (nv,), in units of Δq; the inequality rows are
-        measured against h + ``slack`` (m_in,) when given (the soft-rows fallback)."""
-        return max(float((self.lb - x).max()), float((x - self.ub).max()), self._row_violation(x, slack))
+    def violation(self, x: np.ndarray) -> float:
+        """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
+        return max(float((self.lb - x).max()), float((x - self.ub).max()), self._row_violation(x))
 
-    def _row_violation(self, x: np.ndarray, slack: np.ndarray | None = None) -> float:
-        """Largest violation (≥ 0) of the rows alone by x (nv,); ``slack`` as in ``violation``."""
+    def _row_violation(self, x: np.ndarray) -> float:
+        """Largest violation (≥ 0) of the rows alone by x (nv,)."""
         excess = self._excess
         if not excess.size:
             return 0.0
         np.dot(self._C_m, x, out=self._excess_m)
         np.subtract(self._excess_m, self._up_m, out=self._excess_m)  # r − h; r − b for the equalities
-        if slack is not None:
-            np.subtract(self._excess_in, slack, out=self._excess_in)
         if self.m_eq:  # b − r after r − b: both signs of an equality's error in the one reduction below (exact,
             # and an in-place np.absolute on a one-row view costs twice this)
             np.negative(self._excess_eq, out=self._excess_eq_neg)

@@ -20,11 +20,18 @@ The Ruckig stop is skipped when a closed-form bound on every DoF's stopping excu
 strictly inside (``_surely_inside``), so it only runs near a limit; the bound is conservative, so the mask
 is the same either way.
 
+A ``guard`` extends the same induction to any other limit on the stop, such as obstacle distances: called
+after the update (and after the position filter), it names the DoFs whose stop is unsafe; those brake from
+their previous state, and if the guard still objects, every DoF does, which is the stop the previous tick
+accepted. ``stop_reach`` bounds each DoF's stop excursion cheaply, so a guard can skip the exact stop when far
+from its limit.
+
 Coordinates are whatever the caller chooses (the controller uses [base forward path, base yaw, joints]).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from operator import attrgetter
 
 import numpy as np
@@ -36,6 +43,14 @@ from wbc.errors import ConfigError
 _RUNNING = (Result.Working, Result.Finished)
 _VELOCITY = ControlInterface.Velocity
 _MIN, _MAX = attrgetter("min"), attrgetter("max")
+# Samples of a stop checked by a guard (``stop_path``): the joints' profiles are piecewise cubic with a few
+# phases each, so a few samples follow the distance along the stop closely.
+STOP_SAMPLES = 8
+
+
+# guard(smoother, start) -> mask (n,) of the DoFs to brake, or None when the stop from the smoother's state is safe;
+# ``start`` (n,) is the position before this step.
+Guard = Callable[["Smoother", np.ndarray], "np.ndarray | None"]
 
 
 class Smoother:
@@ -105,38 +120,49 @@ class Smoother:
         self._synced = True
 
     def follow(self, target_velocity: np.ndarray, lower: np.ndarray | None = None,
-               upper: np.ndarray | None = None) -> np.ndarray:
+               upper: np.ndarray | None = None, guard: Guard | None = None) -> np.ndarray:
         """One step toward ``target_velocity`` (n,), clipped into the velocity limits, keeping every DoF's
-        time-optimal stop inside [``lower``, ``upper``] (n,) (±inf: unbounded). Returns the mask (n,) of the
-        DoFs the filter made brake."""
+        time-optimal stop inside [``lower``, ``upper``] (n,) (±inf: unbounded) and, if given, the stop accepted
+        by ``guard`` (module docstring). Returns the mask (n,) of the DoFs the filters made brake."""
         inp = self._input
         inp.control_interface = _VELOCITY
         target = np.minimum(np.maximum(target_velocity, self._v_min), self.v_max)  # np.clip costs 2x more
         inp.target_velocity = target.tolist()
         before = self.position, self.velocity, self.acceleration
         self._run()
-        if lower is None or upper is None:
-            return np.zeros(self.n, dtype=bool)
-        if self._surely_inside(lower, upper):
-            return np.zeros(self.n, dtype=bool)
-        low, high = self.stop_extrema()
-        unsafe = (low < lower) | (high > upper)
-        if unsafe.any():
-            target[unsafe] = 0.0
-            inp.target_velocity = target.tolist()
-            self.position, self.velocity, self.acceleration = before
-            self._synced = False
-            self._run()
+        unsafe = np.zeros(self.n, dtype=bool)
+        if lower is not None and upper is not None and not self._surely_inside(lower, upper):
+            low, high = self.stop_extrema()
+            unsafe = (low < lower) | (high > upper)
+            if unsafe.any():
+                self._brake_from(before, target, unsafe)
+        if guard is not None:
+            brake = guard(self, before[0])
+            if brake is not None:
+                unsafe |= brake
+                self._brake_from(before, target, unsafe)
+                if guard(self, before[0]) is not None:  # braking those DoFs alone is not enough: the whole stop
+                    unsafe[:] = True
+                    self._brake_from(before, target, unsafe)
         return unsafe
 
-    def _surely_inside(self, lower: np.ndarray, upper: np.ndarray) -> bool:
-        """Whether every DoF's time-optimal stop from the current state surely stays strictly inside
-        [lower, upper] (n,), by a bound on its excursion: the speed never exceeds v_peak = |v| + a²/(2j) (the
-        jerk-limited ramp of a to zero), and the stop lasts at most |a|/j + v_peak/a_max + a_max/j (a ramp
-        to zero, then a braking ramp-hold-ramp, the time-optimal stop being no longer than that feasible one),
-        so the excursion is at most v_peak times that time, here with a factor 1.5 to spare rounding."""
-        # Every operation writes a reused buffer (no temporaries): this test runs every tick.
-        a, peak, reach, room, other = self._scratch
+    def _brake_from(self, before: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray,
+                    brake: np.ndarray) -> None:
+        """Redo this step from the state ``before`` with the DoFs of the mask ``brake`` (n,) stopping."""
+        target[brake] = 0.0
+        self._input.target_velocity = target.tolist()
+        self.position, self.velocity, self.acceleration = before
+        self._synced = False
+        self._run()
+
+    def stop_reach(self, out: np.ndarray | None = None) -> np.ndarray:
+        """A bound (n,) on each DoF's excursion during the time-optimal stop from the current state: the speed
+        never exceeds v_peak = |v| + a²/(2j) (the jerk-limited ramp of a to zero), and the stop lasts at most
+        |a|/j + v_peak/a_max + a_max/j (a ramp to zero, then a braking ramp-hold-ramp, the time-optimal stop
+        being no longer than that feasible one), so the excursion is at most v_peak times that time, here with
+        a factor 1.5 to spare rounding. ``out``: the array to write (else a new one)."""
+        a, peak = self._scratch[:2]
+        reach = np.empty(self.n) if out is None else out
         np.abs(self.acceleration, out=a)
         np.multiply(a, a, out=peak)
         peak *= self._inv_2j
@@ -146,18 +172,37 @@ class Smoother:
         reach += self._reach_0
         reach += np.multiply(peak, self._reach_v, out=a)
         reach *= peak
+        return reach
+
+    def _surely_inside(self, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """Whether every DoF's time-optimal stop from the current state surely stays strictly inside
+        [lower, upper] (n,), by ``stop_reach``."""
+        # Every operation writes a reused buffer (no temporaries): this test runs every tick.
+        reach, room, other = self._scratch[2:]
+        self.stop_reach(out=reach)
         # Both sides at once (one comparison, one reduction): reach below the room to the nearer limit.
         np.subtract(self.position, lower, out=room)
         np.minimum(room, np.subtract(upper, self.position, out=other), out=room)
         # count_nonzero: a third of the cost of .all() on a small array; NaN compares False, so not inside.
         return np.count_nonzero(np.less(reach, room, out=self._inside)) == self.n
 
-    def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
-        """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""
+    def stop_path(self, samples: int = STOP_SAMPLES) -> np.ndarray:
+        """Positions (samples, n) along the time-optimal stop from the current state, at evenly spaced times
+        of its duration, the last at its end."""
+        self._plan_stop()
+        trajectory = self._stop_trajectory
+        times = np.linspace(trajectory.duration / samples, trajectory.duration, samples)
+        return np.array([trajectory.at_time(float(t))[0] for t in times], dtype=float)
+
+    def _plan_stop(self) -> None:
         stop = self._stop
         stop.current_position, stop.current_velocity = self.position.tolist(), self.velocity.tolist()
         stop.current_acceleration = self.acceleration.tolist()
         self._offline.calculate(stop, self._stop_trajectory)
+
+    def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""
+        self._plan_stop()
         extrema, n = self._stop_trajectory.position_extrema, self.n
         # fromiter over attrgetter: ~20% cheaper than arrays of list comprehensions
         return np.fromiter(map(_MIN, extrema), float, n), np.fromiter(map(_MAX, extrema), float, n)

@@ -28,6 +28,17 @@ never asks more than a, and the brake uses a_b = ξ²/(2(d_i − d_stop)) ≤ a/
 nor the jerk-limited command can follow, and a pair entering d_i at the brakeable speed left the QP
 infeasible. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
+Stop check (``stop_check``): the rows shape the QP's step, but the jerk-limited command can lag it, and a
+QP whose rows were floored at what the acceleration box can do (``wbc.qp``) asks no more than the joints
+have. The distance itself is held on the command: the controller's smoother asks, for its candidate state,
+whether the time-optimal stop from it keeps every pair at d ≥ min(d_s, d) (no closer than now when a start
+is already inside d_s): first by a linear bound over a box that holds the stop's per-joint excursions, with a
+curvature allowance (``surely_clear``, cheap, conservative), else by the exact distances at samples of the
+stop itself (``stop_check``: linearised at the measured q, a 0.4 rad stop of a hand toward the torso was
+predicted 12 mm farther than it came, and a box of the joints' extrema counts opposing motions of hip and
+arm as if they added up). If not, the joints that move the failing pairs brake (``wbc.smoothing``, guard), so
+by induction the command never comes closer than d_s.
+
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| unless joint i last moved so as to lower the
 potential F = Σ f(d) (then 1; a resting joint keeps its weight, ``REST_PRODUCT``; method.md 5, P eqs 19-22),
 multiplied into the WLN metric by the controller.
@@ -44,6 +55,13 @@ from wbc.constraints.base import REST_PRODUCT, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel
+
+# A pair already inside d_s must come no closer, up to round-off: the stop from rest has a zero excursion only
+# to ~1e-17, which must not read as an approach (m).
+STOP_TOLERANCE = 1e-9
+# The length (m) that scales the curvature allowance of ``surely_clear``: a point at 1 m from a joint's axis
+# moves off its tangent by ½·θ² m over θ rad. The exact check follows wherever the allowance does not clear.
+CURVATURE_LENGTH = 1.0
 
 
 class ObstacleConstraint(Constraint):
@@ -233,6 +251,38 @@ class ObstacleConstraint(Constraint):
         if self._last_step is not None:
             weight[self._last_step * grad < self._rest] = 1.0  # this joint's last motion lowered the potential
         return weight
+
+    def _stop_floor(self, dist: np.ndarray) -> np.ndarray:
+        return np.minimum(dist, self.d_s) - STOP_TOLERANCE
+
+    def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
+        """Whether every pair surely keeps d ≥ min(d_s, d) for any joint displacement in the box [``low``,
+        ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i), less the
+        curvature allowance ½·``CURVATURE_LENGTH``·(Σ_i max(|low_i|, |high_i|))², at or above it (the cheap
+        test before ``stop_check``)."""
+        _, dist, jac = self._pairs(robot)
+        if dist.size == 0:
+            return True
+        excursion = float(np.maximum(np.abs(low), np.abs(high)).sum())
+        worst = dist + np.minimum(jac * low, jac * high).sum(axis=1)
+        worst -= 0.5 * CURVATURE_LENGTH * excursion * excursion
+        return bool(np.all(worst >= self._stop_floor(dist)))
+
+    def stop_check(self, robot: RobotModel, path: np.ndarray) -> np.ndarray | None:
+        """None if every pair keeps d ≥ min(d_s, d) (d at robot.q) at each configuration (row) of ``path``
+        (k, nq), samples of a stop, measured exactly (``Scene.pair_distances``); else the mask (nv,) of the
+        joints that move the pairs that do not (every joint if such a pair is beyond the cutoff at robot.q)."""
+        query = self.distances(robot)
+        floor = self._stop_floor(query.distance)  # d is +inf beyond the cutoff: the floor there is d_s
+        ahead = np.min([self.scene.pair_distances(q) for q in path], axis=0)
+        failing = self._selected & (ahead < floor)
+        if not failing.any():
+            return None
+        rows = np.flatnonzero(failing)
+        active = np.flatnonzero(np.isin(query.active, rows))
+        if active.size < rows.size:  # a failing pair has no Jacobian here: stop everything
+            return np.ones(robot.nv, dtype=bool)
+        return np.any(query.active_jacobian[active] != 0.0, axis=0)
 
     def minimum_distance(self, robot: RobotModel) -> float:
         """Smallest signed distance over this constraint's pairs, m (inf if none is within the cutoff)."""
