@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import collections
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -13,7 +15,7 @@ from tests.backends.trajectory import TrajectoryController
 from wbc.backends.mujoco_sim import MujocoBackend
 from wbc.errors import InputError, LinkError
 from wbc.logs import read_log
-from wbc.loop import LoopConfig, WatchdogConfig, run_loop
+from wbc.loop import Loop, LoopConfig, WatchdogConfig, run_loop
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 
@@ -146,32 +148,222 @@ def test_invalid_command_brakes(robot, tmp_path):
     assert log.ticks[30]["braking"] and not log.ticks[29]["braking"]
 
 
-def test_controller_exception_is_raised_after_a_safe_stop(robot, tmp_path):
-    backend = MujocoBackend(robot)
+class RaisingSim(MujocoBackend):
+    """The simulation whose ``where`` calls raise ``exc`` from call ``start`` on, ``times`` times (a backend bug, or
+    an SDK exception that escaped a backend); ``also`` names further calls that always raise."""
+
+    def __init__(self, robot: RobotModel, where: str, start: int = 30, times: int = 10**9,
+                 exc: Exception | None = None, also: tuple[str, ...] = ()) -> None:
+        super().__init__(robot)
+        self.where, self.start, self.times, self.also = where, start, times, also
+        self.exc = exc or IndexError("list index out of range")
+        self.calls: collections.Counter[str] = collections.Counter()
+
+    def _call(self, name: str) -> None:
+        k, self.calls[name] = self.calls[name], self.calls[name] + 1
+        if name in self.also or (name == self.where and self.start <= k < self.start + self.times):
+            raise self.exc
+
+    def advance(self, t):
+        self._call("advance")
+        super().advance(t)
+
+    def read_state(self):
+        self._call("read_state")
+        return super().read_state()
+
+    def send(self, command):
+        self._call("send")
+        super().send(command)
+
+    def enable(self):
+        self._call("enable")
+        super().enable()
+
+    def disable(self):
+        self._call("disable")
+        super().disable()
+
+    def emergency_stop(self):
+        self._call("emergency_stop")
+        super().emergency_stop()
+
+    def torque_on(self) -> bool:
+        return bool(np.any(self.model.actuator_gainprm[:, 0] != 0))
+
+
+def assert_braked_within_limits(backend, log, hold_tick):
+    """Every braking tick commands the last good measured position (inside the limits), no velocity, no wheels."""
+    braking = [tick for tick in log.ticks if tick["braking"]]
+    assert braking, "no brake command was sent"
+    hold = np.array(log.ticks[hold_tick]["state"]["q"])
+    joints = backend.joint_index
+    for tick in braking:
+        q = np.array(tick["command"]["q"])
+        assert np.allclose(q, hold) and tick["command"]["wheel_speeds"] == [0, 0] and not any(tick["command"]["dq"])
+        assert np.all(q[joints] >= backend.q_min[joints]) and np.all(q[joints] <= backend.q_max[joints])
+    return braking
+
+
+@pytest.mark.parametrize("where", ["read_state", "advance"])
+def test_exception_reading_the_state_brakes_on_the_last_reading_then_disables(robot, tmp_path, where):
+    backend = RaisingSim(robot, where)
+    result, log = run(backend, TrajectoryController(backend), tmp_path, duration=1.0, brake_time=0.02)
+    assert result.reason == "fault" and result.torque_disabled and not backend.torque_on()
+    assert result.message == f"{where}: IndexError: list index out of range"
+    assert isinstance(result.error, IndexError)
+    braking = assert_braked_within_limits(backend, log, hold_tick=29)
+    assert braking[0]["k"] == 30 and braking[0]["state"] is None  # the failed reading is logged as missing
+    assert len(braking) == int(0.02 * RATE) + 1 and not log.truncated
+    assert [e["event"] for e in log.events] == ["start", "fault", "stop"]
+    assert log.events[1]["message"] == result.message
+
+
+def test_exception_sending_brakes_and_a_brake_that_cannot_be_sent_cuts_torque_at_once(robot, tmp_path):
+    once = RaisingSim(robot, "send", times=1)  # the controller's command fails; the brake goes through
+    result, log = run(once, TrajectoryController(once), tmp_path, duration=1.0, brake_time=0.02)
+    assert result.reason == "fault" and "send: IndexError" in result.message and not once.torque_on()
+    assert not log.ticks[30]["sent"] and log.ticks[30]["braking"] is False
+    assert len(assert_braked_within_limits(once, log, hold_tick=30)) == int(0.02 * RATE)  # from tick 31
+
+    always = RaisingSim(robot, "send")  # the brake cannot be sent either: no waiting out brake_time
+    result, log = run(always, TrajectoryController(always), tmp_path, duration=1.0, brake_time=0.1)
+    assert result.reason == "fault" and result.torque_disabled and not always.torque_on()
+    assert [e["event"] for e in log.events] == ["start", "fault", "brake_failed", "stop"]
+    assert len(log.ticks) == 32 and not log.ticks[31]["sent"]
+
+
+def test_failing_disable_falls_back_to_the_emergency_stop(robot, tmp_path):
+    backend = RaisingSim(robot, "read_state", also=("disable",), exc=OSError("device busy"))
+    result, log = run(backend, TrajectoryController(backend), tmp_path, duration=1.0, brake_time=0.02)
+    assert result.reason == "fault" and result.torque_disabled and not backend.torque_on()
+    assert backend.calls["emergency_stop"] == 1
+    assert [e["event"] for e in log.events] == ["start", "fault", "disable_failed", "stop"]
+    assert "disable: OSError: device busy" in log.events[2]["message"]
+
+
+def test_torque_left_on_is_never_silent(robot, tmp_path):
+    backend = RaisingSim(robot, "read_state", also=("disable", "emergency_stop"))
+    result, log = run(backend, TrajectoryController(backend), tmp_path, duration=1.0, brake_time=0.02)
+    assert result.reason == "fault" and not result.torque_disabled
+    assert "torque may still be on" in result.message and "torque may still be on" in log.events[-1]["message"]
+
+
+def test_exception_enabling_torque_cuts_it_again(robot, tmp_path):
+    backend = RaisingSim(robot, "enable", start=0, exc=KeyError(7))
+    result, log = run(backend, TrajectoryController(backend), tmp_path)
+    assert result.reason == "fault" and result.message == "enable: KeyError: 7" and result.torque_disabled
+    assert backend.calls["disable"] == 1 and not backend.torque_on() and log.ticks == []
+    assert [e["event"] for e in log.events] == ["fault"]
+
+
+def test_controller_exception_brakes_then_disables_and_is_returned(robot, tmp_path):
+    backend = FaultySim(robot)
 
     def boom(k, state):
         if k == 10:
             raise ZeroDivisionError("bug")
 
-    with pytest.raises(ZeroDivisionError), backend:
-        run_loop(backend, TrajectoryController(backend, hook=boom),
-                 LoopConfig(rate_hz=RATE, duration=1.0, realtime=False, log_path=tmp_path / "run.mcap",
-                            watchdog=WatchdogConfig(brake_time=0.01)))
-    log = read_log(tmp_path / "run.mcap")
-    assert log.ticks[-1]["braking"] and not backend.model.actuator_gainprm[:, 0].any()
+    result, log = run(backend, TrajectoryController(backend, hook=boom), tmp_path, duration=1.0, brake_time=0.01)
+    assert result.reason == "fault" and result.message == "controller: ZeroDivisionError: bug"
+    assert isinstance(result.error, ZeroDivisionError) and result.torque_disabled and not backend.torque_on()
+    assert_braked_within_limits(backend, log, hold_tick=10)
+    assert log.ticks[-1]["braking"] and [e["event"] for e in log.events] == ["start", "fault", "stop"]
 
 
-def test_ctrl_c_brakes_and_keeps_holding(robot, tmp_path):
+@pytest.mark.parametrize("found", [signal.default_int_handler, signal.SIG_IGN], ids=["default", "ignored"])
+def test_ctrl_c_brakes_and_keeps_holding(robot, tmp_path, found):
     backend = FaultySim(robot)
+    outer = signal.signal(signal.SIGINT, found)  # SIG_IGN: as in a background job or under nohup
+    try:
+        before = signal.getsignal(signal.SIGINT)
 
-    def interrupt(k, state):
-        if k == 20:
-            os.kill(os.getpid(), signal.SIGINT)
+        def interrupt(k, state):
+            if k == 20:
+                os.kill(os.getpid(), signal.SIGINT)
 
-    result, log = run(backend, TrajectoryController(backend, hook=interrupt), tmp_path, brake_time=0.02)
+        result, log = run(backend, TrajectoryController(backend, hook=interrupt), tmp_path, brake_time=0.02)
+        assert signal.getsignal(signal.SIGINT) is before  # the handler found at start is back
+    finally:
+        signal.signal(signal.SIGINT, outer)
     assert result.reason == "interrupted" and not result.torque_disabled and backend.torque_on()
     assert log.ticks[-1]["braking"] and len(log.ticks) == 21 + int(0.02 * RATE) + 1
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@pytest.mark.parametrize("disable", [False, True])
+def test_stop_from_another_thread_brakes_like_ctrl_c(robot, tmp_path, disable):
+    backend = FaultySim(robot)
+    controller = TrajectoryController(backend)
+    config = LoopConfig(rate_hz=RATE, duration=None, realtime=False, log_path=tmp_path / "run.mcap",
+                        watchdog=WatchdogConfig(brake_time=0.02))
+    handler = signal.getsignal(signal.SIGINT)
+    done: list = []
+    with backend:
+        loop = Loop(backend, controller, config)
+        worker = threading.Thread(target=lambda: done.append(loop.run()))
+        worker.start()
+        while controller.k < 20 and worker.is_alive():
+            time.sleep(0.001)
+        assert signal.getsignal(signal.SIGINT) is handler  # a loop outside the main thread leaves SIGINT alone
+        loop.stop(disable=disable)
+        worker.join(timeout=10)
+        torque = backend.torque_on()
+    result, log = done[0], read_log(tmp_path / "run.mcap")
+    assert result.reason == "stopped" and result.torque_disabled is disable and torque is not disable
+    first = next(tick["k"] for tick in log.ticks if tick["braking"])
+    assert len(log.ticks) == first + int(0.02 * RATE) + 1
+    assert_braked_within_limits(backend, log, hold_tick=first)
+
+
+def test_stop_event_given_to_run_loop_stops_the_run(robot):
+    backend = FaultySim(robot)
+    stop = threading.Event()
+
+    def request(k, state):
+        if k == 5:
+            stop.set()
+
+    config = LoopConfig(rate_hz=RATE, duration=None, realtime=False, watchdog=WatchdogConfig(brake_time=0.0))
+    with backend:
+        result = run_loop(backend, TrajectoryController(backend, hook=request), config, stop=stop)
+    assert result.reason == "stopped" and result.stats.ticks == 7 and not result.torque_disabled
+
+
+def test_at_100_hz_the_one_stale_threshold_trips_in_lockstep(robot, tmp_path):
+    backend = FaultySim(robot, "stale", start=40)
+    config = LoopConfig(rate_hz=100.0, duration=2.0, realtime=False, log_path=tmp_path / "run.mcap",
+                        watchdog=WatchdogConfig(brake_time=0.0))  # default max_stale_ticks = 5: 0.05 s
+    with backend:
+        result = run_loop(backend, TrajectoryController(backend), config)
+    log = read_log(tmp_path / "run.mcap")
+    assert result.reason == "link_lost" and "limit 0.050 s" in result.message
+    assert next(tick["k"] for tick in log.ticks if tick["braking"]) == 45  # the 6th stale reading: 0.06 s
+    assert log.meta["watchdog"]["stale_limit"] == 0.05
+
+
+class SlowStaleSim(FaultySim):
+    """Stale readings that each take an SDK reply timeout (34 ms) to fail, as a dropped serial reply does."""
+
+    def read_state(self):
+        state = super().read_state()
+        if state.health.stale:
+            time.sleep(0.034)
+        return state
+
+
+def test_at_100_hz_paced_the_threshold_is_time_not_the_count_of_stale_readings(robot, tmp_path):
+    backend = SlowStaleSim(robot, "stale", start=20)
+    config = LoopConfig(rate_hz=100.0, duration=2.0, realtime=True, log_path=tmp_path / "run.mcap",
+                        watchdog=WatchdogConfig(brake_time=0.0))
+    with backend:
+        result = run_loop(backend, TrajectoryController(backend), config)
+    log = read_log(tmp_path / "run.mcap")
+    assert result.reason == "link_lost"
+    first = next(i for i, tick in enumerate(log.ticks) if tick["braking"])
+    fresh = log.ticks[19]["t"]  # the last fresh reading
+    assert log.ticks[first]["t"] - fresh > 0.05
+    assert first == 20 or log.ticks[first - 1]["t"] - fresh <= 0.05 + 1e-9
+    assert first - 19 < 6  # fewer stale readings than a count of 5 would have needed
 
 
 def test_controller_must_have_tick(robot):
