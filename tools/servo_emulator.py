@@ -18,6 +18,13 @@ exactly the plant a simulated loop sees; without it the plant follows the wall c
 Faults (``Faults``): dropped replies, corrupted CRC, delayed replies (each with a probability per reply,
 seeded), a servo reporting an overload (``inject_overload``) and the port disappearing (``vanish``).
 
+Bus watchdog (address 98, as on the X series): 0 off, 1..127 units of 20 ms. A servo with torque on that has
+received no valid instruction packet (any instruction, to any ID, on the bus) for that long stops: a wheel's
+goal velocity becomes 0, a joint's goal position its present position; the register reads -1 and goal writes
+are refused with a Data Range Error (ignored in a sync write) until 98 is written 0. Without ``lockstep``
+the plant also moves while nobody talks (a host that died leaves the servos running on their last goals), so
+a watchdog stop can be timed; ``watchdog_trips`` holds the ``time.monotonic()`` of each servo's stop.
+
 Run standalone: ``python tools/servo_emulator.py --plant first_order`` prints the slave path and serves
 until Ctrl-C.
 """
@@ -49,13 +56,14 @@ from wbc.state import Command
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST = 0xFE
 PING, READ, WRITE, SYNC_READ, SYNC_WRITE, STATUS = 0x01, 0x02, 0x03, 0x82, 0x83, 0x55
-ERR_CRC, ERR_INSTRUCTION, ERR_ACCESS = 0x03, 0x02, 0x07
+ERR_CRC, ERR_INSTRUCTION, ERR_DATA_RANGE, ERR_ACCESS = 0x03, 0x02, 0x04, 0x07
 ALERT = 0x80
 OVERLOAD = 0x20  # hardware error status bit 5
 
 # X-series control table (subset); addresses in bytes.
 MODEL_NUMBER, FIRMWARE, ID, BAUD, OPERATING_MODE = 0, 6, 7, 8, 11
 TORQUE_ENABLE, HARDWARE_ERROR = 64, 70
+BUS_WATCHDOG, WATCHDOG_UNIT, WATCHDOG_EXPIRED = 98, 0.020, 0xFF  # s per unit; 0xFF is -1
 GOAL_VELOCITY, GOAL_POSITION = 104, 116
 PRESENT_VELOCITY, PRESENT_POSITION, PRESENT_TEMPERATURE = 128, 132, 146
 EEPROM_END = 64  # addresses below are writable with torque off only
@@ -290,6 +298,8 @@ class ServoEmulator:
         self._random = random.Random(self.faults.seed)
         self.counts = {"packets": 0, "bad_crc_in": 0, "dropped": 0, "corrupted": 0, "delayed": 0}
         self._commanded = False  # a goal sync write arrived since the last position read
+        self._heard = time.monotonic()  # the last valid instruction packet (the bus watchdog's reference)
+        self.watchdog_trips: dict[int, float] = {}
         self._clock = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -350,12 +360,15 @@ class ServoEmulator:
         buffer = bytearray()
         while not self._stop.is_set():
             try:
-                ready, _, _ = select.select([self._master], [], [], 0.05)
-                if not ready:
-                    continue
-                buffer += os.read(self._master, 4096)
+                ready, _, _ = select.select([self._master], [], [], 0.005)  # the watchdog's resolution
+                if ready:
+                    buffer += os.read(self._master, 4096)
             except (OSError, ValueError):
                 return  # the pty is closed
+            with self._lock:
+                self._check_watchdog()
+                if not ready and self.lockstep is None:
+                    self._tick()  # the servos keep moving while the host is silent
             while (found := parse(buffer)) is not None:
                 replies = self.handle(*found)
                 if replies:
@@ -386,6 +399,8 @@ class ServoEmulator:
                 self.counts["bad_crc_in"] += 1
                 servo = self.servos.get(dxl_id)
                 return [self._status(servo, b"", ERR_CRC)] if servo else []
+            self._check_watchdog()  # a packet after the timeout comes too late to keep the servos going
+            self._heard = time.monotonic()
             if instruction == SYNC_WRITE:
                 self._sync_write(params)
                 return []
@@ -434,10 +449,31 @@ class ServoEmulator:
                 return ERR_ACCESS  # a faulted servo keeps torque off until rebooted
             self._torque(servo, data[0])
             return 0
+        if address in (GOAL_VELOCITY, GOAL_POSITION) and servo.table[BUS_WATCHDOG] == WATCHDOG_EXPIRED:
+            return ERR_DATA_RANGE  # goals are read-only until the watchdog is cleared
+        if address == BUS_WATCHDOG and not (data[0] == 0 or 1 <= data[0] <= 127):
+            return ERR_DATA_RANGE
         servo.table[address: address + len(data)] = data
         if address in (GOAL_POSITION, GOAL_VELOCITY):
             self._command()
         return 0
+
+    def _check_watchdog(self) -> None:
+        """Stop every torque-on servo whose bus watchdog has expired (see the module docstring)."""
+        silent = time.monotonic() - self._heard
+        stopped = False
+        for servo in self.servos.values():
+            units = servo.table[BUS_WATCHDOG]
+            if servo.table[TORQUE_ENABLE] and 1 <= units <= 127 and silent > units * WATCHDOG_UNIT:
+                servo.table[BUS_WATCHDOG] = WATCHDOG_EXPIRED
+                if servo.wheel >= 0:
+                    servo.put(GOAL_VELOCITY, 4, 0)
+                else:
+                    servo.put(GOAL_POSITION, 4, servo.get(PRESENT_POSITION, 4))
+                self.watchdog_trips[servo.spec.id] = time.monotonic()
+                stopped = True
+        if stopped:
+            self._command()
 
     def _torque(self, servo: Servo, on: int) -> None:
         servo.table[TORQUE_ENABLE] = 1 if on else 0

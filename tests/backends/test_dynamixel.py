@@ -42,9 +42,10 @@ def hardware_dict(robot) -> dict:
 
 def emulated_bus(robot) -> HardwareConfig:
     """hardware.toml with a 100 ms latency timer: the in-process emulator shares the GIL with the SDK's busy
-    polling, so on a loaded machine a reply can take longer than the real 16 ms adapter's 34 ms timeout."""
+    polling, so on a loaded machine a reply can take longer than the real 16 ms adapter's 34 ms timeout. The bus
+    watchdog must exceed two of the longer reply timeouts (202 ms each)."""
     return dataclasses.replace(HardwareConfig.load(robot.description.directory / "hardware.toml", robot),
-                               latency_timer_ms=100.0)
+                               latency_timer_ms=100.0, bus_watchdog_ms=500)
 
 
 @pytest.fixture

@@ -14,7 +14,17 @@ servos' (multi-turn) present positions between readings: ``d = r (Δθ_l + Δθ_
 with wheel slip like any odometry. The base twist is computed from the present wheel velocities.
 
 A failed transaction (timeout, CRC error) is counted in ``Health.comm_errors`` and the reading is the last
-good one marked ``stale``; a port that fails at the OS level raises ``LinkError``.
+good one marked ``stale``; a port that fails at the OS level raises ``LinkError``. Every SDK call is guarded:
+an exception the SDK raises itself (dynamixel-sdk 4.1 raises ``IndexError`` from ``GroupSyncRead.getData``
+when a reply later than its timeout is taken for the reply to the next, shorter or longer, request) is a
+failed transaction like a timeout, never a raw exception.
+
+Bus watchdog (X series address 98, ``hardware.toml`` ``bus_watchdog_ms``): ``connect`` clears it (a Bus
+Watchdog Error left by a host that died makes the goals read-only), ``enable`` arms it before torque on, so a
+servo that hears no instruction packet for that long stops by itself: wheels to zero speed, joints hold.
+Every other error poll reads it back; an expired watchdog (-1) is a health fault. ``close`` clears it only
+when torque is known to be off (an acknowledged ``disable``); with torque left on it stays armed, so the
+servos stop when the host stops talking.
 """
 
 from __future__ import annotations
@@ -28,7 +38,7 @@ import dynamixel_sdk as sdk
 import numpy as np
 
 from wbc.backends.base import Backend
-from wbc.backends.hardware import HardwareConfig, ServoMap
+from wbc.backends.hardware import BUS_WATCHDOG_UNIT_MS, HardwareConfig, ServoMap, reply_timeout_ms
 from wbc.base_kinematics import twist_from_wheel_speeds
 from wbc.errors import LinkError
 from wbc.robot import RobotModel
@@ -39,6 +49,7 @@ ACK_ATTEMPTS = 3
 ADDR_OPERATING_MODE = 11
 ADDR_TORQUE_ENABLE = 64
 ADDR_HARDWARE_ERROR = 70
+ADDR_BUS_WATCHDOG = 98  # 1 byte, signed: 0 off, 1..127 units of 20 ms, -1 expired
 ADDR_GOAL_VELOCITY = 104
 ADDR_GOAL_POSITION = 116
 ADDR_PRESENT_VELOCITY = 128  # 4 bytes, followed by present position at 132 (4 bytes)
@@ -73,7 +84,7 @@ class _Port(sdk.PortHandler):
 
     def setPacketTimeout(self, packet_length: int) -> None:
         self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
+        self.packet_timeout = self.tx_time_per_byte * packet_length + reply_timeout_ms(self.latency_timer_ms)
 
 
 class DynamixelBackend(Backend):
@@ -103,7 +114,12 @@ class DynamixelBackend(Backend):
         self.comm_errors = 0
         self.servo_errors: dict[str, int] = {}
         self._reads = 0
+        self._polls = 0
         self._last: RobotState | None = None
+        self.sdk_exceptions = 0  # exceptions the SDK raised itself, each counted as a failed transaction
+        self._sdk_error = ""
+        self.watchdog_expired: list[str] = []
+        self._torque_off_confirmed = False
 
     # -- lifecycle -----------------------------------------------------------------------------------
 
@@ -119,11 +135,13 @@ class DynamixelBackend(Backend):
         self._port = port
         try:
             for servo in self.hardware.servos:
-                _, result, _ = self._acknowledged(lambda s=servo: self._packets.ping(port, s.id))
+                _, result, _ = self._acknowledged(lambda s=servo: self._packets.ping(port, s.id), size=3)
                 if result != sdk.COMM_SUCCESS:
                     raise LinkError(f"port {self.port_name!r}: servo id {servo.id} ({servo.name}) does not answer "
                                     f"ping: {self._packets.getTxRxResult(result)}")
             self._write_all(ADDR_TORQUE_ENABLE, 0)  # operating mode is writable with torque off only
+            self._torque_off_confirmed = True
+            self._write_all(ADDR_BUS_WATCHDOG, 0)  # clears an expired watchdog: goals are read-only until then
             for servo in self.hardware.servos:
                 mode = MODE_VELOCITY if servo.q_index < 0 else MODE_POSITION
                 self._write1(servo, ADDR_OPERATING_MODE, mode)
@@ -132,16 +150,19 @@ class DynamixelBackend(Backend):
             raise
         self._read_group = sdk.GroupSyncRead(port, self._packets, ADDR_PRESENT_VELOCITY, 8)
         self._error_group = sdk.GroupSyncRead(port, self._packets, ADDR_HARDWARE_ERROR, 1)
+        self._watchdog_group = sdk.GroupSyncRead(port, self._packets, ADDR_BUS_WATCHDOG, 1)
         for servo in self.hardware.servos:
             self._read_group.addParam(servo.id)
             self._error_group.addParam(servo.id)
+            self._watchdog_group.addParam(servo.id)
         self._goal_positions = sdk.GroupSyncWrite(port, self._packets, ADDR_GOAL_POSITION, 4)
         self._goal_velocities = sdk.GroupSyncWrite(port, self._packets, ADDR_GOAL_VELOCITY, 4)
         for servo in self.hardware.joints:
             self._goal_positions.addParam(servo.id, _le32(servo.zero_offset))
         for servo in self.hardware.wheels:
             self._goal_velocities.addParam(servo.id, _le32(0))
-        self.comm_errors, self._reads, self.servo_errors = 0, 0, {}
+        self.comm_errors, self._reads, self._polls, self.servo_errors = 0, 0, 0, {}
+        self.sdk_exceptions, self.watchdog_expired = 0, []
         self._wheel_ticks: np.ndarray | None = None
         self._pose = np.zeros(3)
         state = self.read_state()
@@ -150,12 +171,18 @@ class DynamixelBackend(Backend):
             raise LinkError(f"port {self.port_name!r}: first sync read failed: {state.health.message}")
 
     def close(self) -> None:
+        """Clear the bus watchdog if torque is known to be off (see the module docstring), close the port."""
         if self._port is not None:
+            if self._torque_off_confirmed and self.hardware.bus_watchdog_ms:
+                try:
+                    self._write_all(ADDR_BUS_WATCHDOG, 0)
+                except LinkError:
+                    pass  # best effort: a servo that did not hear it keeps a watchdog that cannot move it
             port, self._port = self._port, None
             try:
                 port.closePort()
-            except PORT_ERRORS:
-                pass  # the device is gone already
+            except Exception:  # the device is gone already; close must not raise after a failure
+                pass
 
     # -- one tick ------------------------------------------------------------------------------------
 
@@ -163,21 +190,24 @@ class DynamixelBackend(Backend):
         port = self._require()
         poll = self._reads % self.hardware.error_poll_period == 0
         self._reads += 1
-        result = self._guard(self._read_group.txRxPacket)
+        result = self._guard(self._read_group.txRxPacket, sdk.COMM_RX_CORRUPT)
         if result != sdk.COMM_SUCCESS:
-            return self._stale(self._packets.getTxRxResult(result))
+            return self._stale(self._sdk_error or self._packets.getTxRxResult(result))
         q = np.zeros(self.nq)
         dq = np.zeros(self.nq)
         unit = self.hardware.velocity_unit
-        for servo in self.hardware.joints:
-            ticks = _int32(self._read_group.getData(servo.id, ADDR_PRESENT_POSITION, 4))
-            velocity = _int32(self._read_group.getData(servo.id, ADDR_PRESENT_VELOCITY, 4))
-            q[servo.q_index] = servo.from_ticks(ticks)
-            dq[servo.q_index] = servo.direction * velocity * unit
-        wheel_ticks = np.array([_int32(self._read_group.getData(w.id, ADDR_PRESENT_POSITION, 4))
-                                for w in self.hardware.wheels])
-        wheel_speeds = np.array([w.direction * _int32(self._read_group.getData(w.id, ADDR_PRESENT_VELOCITY, 4))
-                                 * unit for w in self.hardware.wheels])
+        try:
+            for servo in self.hardware.joints:
+                ticks, velocity = self._present(servo)
+                q[servo.q_index] = servo.from_ticks(ticks)
+                dq[servo.q_index] = servo.direction * velocity * unit
+            wheels = [self._present(w) for w in self.hardware.wheels]
+        except Exception as exc:  # a reply taken for another request's (see the module docstring)
+            self.sdk_exceptions += 1
+            return self._stale(f"sync read reply unusable: {type(exc).__name__}: {exc}")
+        wheel_ticks = np.array([ticks for ticks, _ in wheels])
+        wheel_speeds = np.array([w.direction * velocity * unit
+                                 for w, (_, velocity) in zip(self.hardware.wheels, wheels, strict=True)])
         self._integrate_odometry(wheel_ticks)
         twist = twist_from_wheel_speeds(wheel_speeds, self.robot.description.base)
         yaw = self._pose[2]
@@ -186,8 +216,11 @@ class DynamixelBackend(Backend):
         if poll:
             self._poll_errors(port)
         faults = {name: bits for name, bits in self.servo_errors.items() if bits}
-        health = Health(ok=not faults, comm_errors=self.comm_errors, servo_errors=dict(self.servo_errors),
-                        message=f"servo hardware error {faults}" if faults else "")
+        problems = [f"servo hardware error {faults}"] if faults else []
+        if self.watchdog_expired:
+            problems.append(f"bus watchdog expired (goals ignored) on {self.watchdog_expired}")
+        health = Health(ok=not problems, comm_errors=self.comm_errors, servo_errors=dict(self.servo_errors),
+                        message="; ".join(problems))
         self._last = RobotState(t=self._t, q=q, dq=dq, base_twist=twist, health=health)
         return self._last
 
@@ -200,7 +233,7 @@ class DynamixelBackend(Backend):
         for servo, speed in zip(self.hardware.wheels, wheels, strict=True):
             self._goal_velocities.changeParam(servo.id, _le32(round(servo.direction * speed / unit)))
         for group in (self._goal_positions, self._goal_velocities):
-            if self._guard(group.txPacket) != sdk.COMM_SUCCESS:
+            if self._guard(group.txPacket, sdk.COMM_TX_FAIL) != sdk.COMM_SUCCESS:
                 self.comm_errors += 1
 
     # -- torque --------------------------------------------------------------------------------------
@@ -218,22 +251,25 @@ class DynamixelBackend(Backend):
             self._write4(servo, ADDR_GOAL_POSITION, servo.to_ticks(q[servo.q_index]))
         for servo in self.hardware.wheels:
             self._write4(servo, ADDR_GOAL_VELOCITY, 0)
+        self._write_all(ADDR_BUS_WATCHDOG, self.hardware.bus_watchdog_ms // BUS_WATCHDOG_UNIT_MS)
+        self._torque_off_confirmed = False  # from the first torque-on write on, some servo may be on
         self._write_all(ADDR_TORQUE_ENABLE, 1)
 
     def disable(self) -> None:
         self._write_all(ADDR_TORQUE_ENABLE, 0)
+        self._torque_off_confirmed = True
 
     def emergency_stop(self) -> None:
-        """Broadcast torque off (no replies to wait for); ignores a dead port."""
+        """Broadcast torque off (no replies to wait for); ignores a dead port, never raises."""
         if self._port is None:
             return
         try:
             self._packets.write1ByteTxOnly(self._port, sdk.BROADCAST_ID, ADDR_TORQUE_ENABLE, 0)
-        except PORT_ERRORS:
-            pass  # nothing more can be done over a dead link
+        except Exception:
+            pass  # nothing more can be done over a dead link; the bus watchdog stays armed
 
     def diagnostics(self) -> dict[str, object]:
-        return {**super().diagnostics(), "comm_errors": self.comm_errors}
+        return {**super().diagnostics(), "comm_errors": self.comm_errors, "sdk_exceptions": self.sdk_exceptions}
 
     # -- internals -----------------------------------------------------------------------------------
 
@@ -242,22 +278,37 @@ class DynamixelBackend(Backend):
             raise LinkError(f"port {self.port_name!r}: not connected (call connect())")
         return self._port
 
-    def _guard(self, transaction: Callable[[], T]) -> T:
-        """Run an SDK transaction; an OS-level port failure (device gone) becomes a ``LinkError``."""
+    def _present(self, servo: ServoMap) -> tuple[int, int]:
+        """Present (position ticks, velocity units) of ``servo`` from the last sync read."""
+        data = self._read_group.data_dict[servo.id]
+        if len(data) != 8:  # the SDK reads another request's reply of another length without complaint
+            raise IndexError(f"servo id {servo.id} ({servo.name}): {len(data)} bytes of data, expected 8")
+        return (_int32(self._read_group.getData(servo.id, ADDR_PRESENT_POSITION, 4)),
+                _int32(self._read_group.getData(servo.id, ADDR_PRESENT_VELOCITY, 4)))
+
+    def _guard(self, transaction: Callable[[], T], failed: T) -> T:
+        """Run an SDK transaction. An OS-level port failure (device gone) becomes a ``LinkError``; any other
+        exception the SDK raises is a failed transaction: ``failed`` is returned and ``_sdk_error`` says why."""
+        self._sdk_error = ""
         try:
             return transaction()
         except PORT_ERRORS as exc:
             raise LinkError(f"port {self.port_name!r}: lost: {exc}") from exc
+        except Exception as exc:
+            self.sdk_exceptions += 1
+            self._sdk_error = f"SDK raised {type(exc).__name__}: {exc}"
+            return failed
 
-    def _acknowledged(self, transaction: Callable[[], tuple]) -> tuple:
-        """An idempotent transaction (ping, register write) retried up to ``ACK_ATTEMPTS`` times: a single lost
-        or corrupted status packet must not abort a connect or a torque change (cyclic sync reads are not
-        retried; the loop's watchdog handles those)."""
+    def _acknowledged(self, transaction: Callable[[], tuple], size: int = 2) -> tuple:
+        """An idempotent transaction (ping, register write; its reply has ``size`` values ending in result and
+        error) retried up to ``ACK_ATTEMPTS`` times: a single lost or corrupted status packet must not abort a
+        connect or a torque change (cyclic sync reads are not retried; the loop's watchdog handles those)."""
+        failed = (0,) * (size - 2) + (sdk.COMM_RX_CORRUPT, 0)
         for _ in range(ACK_ATTEMPTS - 1):
-            reply = self._guard(transaction)
+            reply = self._guard(transaction, failed)
             if reply[-2] == sdk.COMM_SUCCESS:
                 return reply
-        return self._guard(transaction)
+        return self._guard(transaction, failed)
 
     def _write1(self, servo: ServoMap, address: int, value: int) -> None:
         port = self._require()
@@ -273,7 +324,7 @@ class DynamixelBackend(Backend):
     def _check_write(self, servo: ServoMap, address: int, value: int, result: int, error: int) -> None:
         if result != sdk.COMM_SUCCESS or error & 0x7F:
             self.comm_errors += result != sdk.COMM_SUCCESS
-            text = (self._packets.getTxRxResult(result) if result != sdk.COMM_SUCCESS
+            text = (self._sdk_error or self._packets.getTxRxResult(result) if result != sdk.COMM_SUCCESS
                     else self._packets.getRxPacketError(error))
             raise LinkError(f"port {self.port_name!r}: write of address {address} = {value} to servo id {servo.id} "
                             f"({servo.name}) failed: {text}")
@@ -283,11 +334,27 @@ class DynamixelBackend(Backend):
             self._write1(servo, address, value)
 
     def _poll_errors(self, port: sdk.PortHandler) -> None:
-        if self._guard(self._error_group.txRxPacket) != sdk.COMM_SUCCESS:
-            self.comm_errors += 1  # positions were fresh; the error status is read again next poll
-            return
-        for servo in self.hardware.servos:
-            self.servo_errors[servo.name] = self._error_group.getData(servo.id, ADDR_HARDWARE_ERROR, 1)
+        """Hardware error status at every poll; the bus watchdog (when armed) at every other poll."""
+        self._polls += 1
+        errors = self._poll(self._error_group, ADDR_HARDWARE_ERROR)
+        if errors is not None:
+            self.servo_errors.update(errors)
+        if self.hardware.bus_watchdog_ms and self._polls % 2 == 0:
+            watchdog = self._poll(self._watchdog_group, ADDR_BUS_WATCHDOG)
+            if watchdog is not None:
+                self.watchdog_expired = [name for name, value in watchdog.items() if value == 0xFF]  # -1: expired
+
+    def _poll(self, group: sdk.GroupSyncRead, address: int) -> dict[str, int] | None:
+        """One byte of every servo by name, or None (counted) when the read failed: positions were fresh, the
+        status is read again at a later poll."""
+        if self._guard(group.txRxPacket, sdk.COMM_RX_CORRUPT) == sdk.COMM_SUCCESS:
+            try:
+                if all(len(group.data_dict[servo.id]) == 1 for servo in self.hardware.servos):
+                    return {servo.name: group.getData(servo.id, address, 1) for servo in self.hardware.servos}
+            except Exception:  # a reply taken for another request's
+                self.sdk_exceptions += 1
+        self.comm_errors += 1
+        return None
 
     def _stale(self, why: str) -> RobotState:
         self.comm_errors += 1

@@ -29,6 +29,13 @@ BAUD_RATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000)
 _JOINT_FIELDS = ("id", "zero_offset", "direction", "ticks_per_radian", "min", "max")
 _WHEEL_FIELDS = ("id", "direction", "ticks_per_radian")
 _TOP_FIELDS = ("port", "baud_rate", "latency_timer_ms", "velocity_unit", "error_poll_period", "joints", "wheels")
+_OPTIONAL_FIELDS = {"bus_watchdog_ms": 100}
+BUS_WATCHDOG_UNIT_MS = 20  # X series Bus Watchdog (98): 1..127 units of 20 ms, 0 off
+
+
+def reply_timeout_ms(latency_timer_ms: float) -> float:
+    """How long the backend waits for a status packet: two USB latency-timer periods and 2 ms of margin."""
+    return 2.0 * latency_timer_ms + 2.0
 
 
 @dataclass(frozen=True)
@@ -59,9 +66,12 @@ class ServoMap:
 @dataclass(frozen=True)
 class HardwareConfig:
     """The bus: port, baud rate, the USB adapter's latency timer (ms), velocity unit (rad/s per unit), error
-    poll period (ticks), servos.
+    poll period (ticks), servos, and the servos' bus watchdog (ms, optional, default 100; 0 turns it off).
 
-    ``joints`` are in q order (the robot's revolute joints); ``wheels`` is (left, right).
+    ``joints`` are in q order (the robot's revolute joints); ``wheels`` is (left, right). ``bus_watchdog_ms``:
+    a servo with torque on that receives no instruction packet for this long stops by itself (wheels to zero
+    speed, joints hold), so a crashed or killed host cannot leave the wheels turning; a multiple of 20 ms in
+    [20, 2540].
     """
 
     path: Path
@@ -72,6 +82,7 @@ class HardwareConfig:
     error_poll_period: int
     joints: tuple[ServoMap, ...]
     wheels: tuple[ServoMap, ServoMap]
+    bus_watchdog_ms: int = _OPTIONAL_FIELDS["bus_watchdog_ms"]
 
     @property
     def servos(self) -> tuple[ServoMap, ...]:
@@ -99,8 +110,8 @@ class HardwareConfig:
             return ConfigError(f"{path}: {where}: {text}")
 
         for key in data:
-            if key not in _TOP_FIELDS:
-                raise fail(key, f"unknown field (expected {list(_TOP_FIELDS)})")
+            if key not in _TOP_FIELDS and key not in _OPTIONAL_FIELDS:
+                raise fail(key, f"unknown field (expected {[*_TOP_FIELDS, *_OPTIONAL_FIELDS]})")
         for key in _TOP_FIELDS:
             if key not in data:
                 raise fail(key, "missing field")
@@ -114,6 +125,16 @@ class HardwareConfig:
         poll = data["error_poll_period"]
         if not isinstance(poll, int) or isinstance(poll, bool) or poll < 1:
             raise fail("error_poll_period", f"{poll!r}: expected a positive integer (ticks)")
+        watchdog = data.get("bus_watchdog_ms", _OPTIONAL_FIELDS["bus_watchdog_ms"])
+        if isinstance(watchdog, bool) or not isinstance(watchdog, int) or watchdog % BUS_WATCHDOG_UNIT_MS \
+                or not 0 <= watchdog <= 127 * BUS_WATCHDOG_UNIT_MS:
+            raise fail("bus_watchdog_ms", f"{watchdog!r}: expected 0 (off) or a multiple of {BUS_WATCHDOG_UNIT_MS} "
+                                          f"ms in [{BUS_WATCHDOG_UNIT_MS}, {127 * BUS_WATCHDOG_UNIT_MS}]")
+        timeout = reply_timeout_ms(latency)
+        if watchdog and not watchdog > 2 * timeout:
+            # a tick can wait out two reply timeouts without sending (a failed poll, then a failed read)
+            raise fail("bus_watchdog_ms", f"{watchdog}: must exceed two reply timeouts, 2 x {timeout:g} ms (the "
+                                          f"timeout is 2 x latency_timer_ms + 2), or the servos stop on a lost reply")
 
         used: dict[int, str] = {}
         joints: dict[int, ServoMap] = {}
@@ -144,7 +165,7 @@ class HardwareConfig:
                 raise fail("wheels", f"missing entry {side!r}")
             pair.append(_servo(wheels[side], f"wheels.{side}", _WHEEL_FIELDS, fail, f"{side}_wheel", -1, used))
         return cls(path, str(data["port"]), int(baud), latency, unit, poll, tuple(joints[i] for i in sorted(joints)),
-                   (pair[0], pair[1]))
+                   (pair[0], pair[1]), watchdog)
 
 
 def _number(value: Any, where: str, fail: Any) -> float:
