@@ -5,7 +5,11 @@ from __future__ import annotations
 import copy
 import dataclasses
 import random
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -17,8 +21,19 @@ import numpy as np
 import pytest
 
 from tests.backends.trajectory import TrajectoryController
-from tools.servo_emulator import PING, Faults, ServoEmulator, crc16, packet, parse, stuff, unstuff
-from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, DynamixelBackend
+from tools.servo_emulator import (
+    BUS_WATCHDOG,
+    PING,
+    WATCHDOG_EXPIRED,
+    Faults,
+    ServoEmulator,
+    crc16,
+    packet,
+    parse,
+    stuff,
+    unstuff,
+)
+from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_GOAL_VELOCITY, ADDR_TORQUE_ENABLE, DynamixelBackend
 from wbc.backends.hardware import HardwareConfig
 from wbc.backends.mujoco_sim import MujocoBackend
 from wbc.errors import ConfigError, LinkError
@@ -220,6 +235,10 @@ def edited(data, edit):
     (lambda d: d.pop("baud_rate"), r"baud_rate: missing field"),
     (lambda d: d.update(baud_rate=12345), r"baud_rate: 12345"),
     (lambda d: d["wheels"].pop("left"), r"wheels: missing entry 'left'"),
+    (lambda d: d.update(bus_watchdog_ms=30), r"bus_watchdog_ms: 30: expected 0 \(off\) or a multiple of 20 ms"),
+    (lambda d: d.update(bus_watchdog_ms=2560), r"bus_watchdog_ms: 2560: expected 0 \(off\)"),
+    (lambda d: d.update(bus_watchdog_ms=60), r"bus_watchdog_ms: 60: must exceed two reply timeouts, 2 x 34 ms"),
+    (lambda d: d.update(bus_watchdog_ms="1s"), r"bus_watchdog_ms: '1s'"),
 ])
 def test_wrong_hardware_files_name_the_entry(robot, hardware_dict, edit, message):
     with pytest.raises(ConfigError, match=message):
@@ -232,6 +251,9 @@ def test_shipped_hardware_file_covers_every_joint(robot):
     assert len({s.id for s in config.servos}) == 17
     for servo in config.joints:
         assert servo.from_ticks(servo.to_ticks(0.3)) == pytest.approx(0.3, abs=0.5 / servo.ticks_per_radian)
+    assert config.bus_watchdog_ms == 100
+    assert HardwareConfig.from_dict({**tomllib.loads(config.path.read_text()), "bus_watchdog_ms": 0}, robot) \
+        .bus_watchdog_ms == 0
     with pytest.raises(ConfigError, match="not found"):
         HardwareConfig.load("nowhere.toml", robot)
 
@@ -248,3 +270,94 @@ def test_first_order_servo_plant_follows_the_goals(robot, tmp_path):
     assert np.abs(q[joints] - target[joints]).max() < 0.05  # tau = 30 ms behind a 1.6 rad/s target
     assert np.abs(q[joints] - robot.q_home[joints]).max() > 0.3
     assert log.ticks[-1]["state"]["base_twist"][0] > 0.15  # wheels at (2, 3) rad/s: 0.2 m/s
+
+
+# -- bus watchdog ------------------------------------------------------------------------------------
+
+
+def test_bus_watchdog_is_cleared_at_connect_armed_at_enable_and_cleared_at_a_clean_close(robot, emulator):
+    for servo in emulator.servos.values():
+        servo.table[BUS_WATCHDOG] = WATCHDOG_EXPIRED  # left by a host that died
+    backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emulator.port)
+    backend.connect()
+    assert all(servo.table[BUS_WATCHDOG] == 0 for servo in emulator.servos.values())
+    backend.enable()
+    assert all(servo.table[BUS_WATCHDOG] == 500 // 20 for servo in emulator.servos.values())
+    backend.disable()
+    backend.close()
+    assert all(servo.table[BUS_WATCHDOG] == 0 for servo in emulator.servos.values())
+
+
+def test_a_silent_host_trips_the_watchdog_and_the_backend_reports_it(robot, tmp_path):
+    with ServoEmulator(robot=robot, plant="first_order") as emu:  # wall clock
+        hardware = dataclasses.replace(emulated_bus(robot), error_poll_period=1)
+        with DynamixelBackend(robot, hardware=hardware, port=emu.port) as backend:
+            backend.enable()
+            backend.send(Command(t=0.0, q=robot.q_home, dq=np.zeros(robot.nq), wheel_speeds=np.array([3.0, 3.0])))
+            time.sleep(0.7)  # a host stall longer than the 500 ms watchdog
+            wheels = [emu.servos[w.id] for w in hardware.wheels]
+            assert all(w.get(ADDR_GOAL_VELOCITY, 4) == 0 and w.table[BUS_WATCHDOG] == WATCHDOG_EXPIRED
+                       for w in wheels)
+            assert np.abs(emu.plant.wheel_speed).max() < 0.05 and emu.plant.wheel_torque.all()  # stopped, holding
+            states = [backend.read_state() for _ in range(2)]  # the watchdog is read at every other poll
+            assert not states[-1].health.ok and "bus watchdog expired" in states[-1].health.message
+            backend.send(Command(t=0.0, q=robot.q_home, dq=np.zeros(robot.nq), wheel_speeds=np.array([3.0, 3.0])))
+            backend.read_state()
+            assert all(w.get(ADDR_GOAL_VELOCITY, 4) == 0 for w in wheels)  # goals are read-only now
+            backend.disable()
+
+
+def test_host_killed_mid_motion_the_wheels_stop_within_the_watchdog_time(robot, tmp_path):
+    log_path = tmp_path / "killed.mcap"
+    with ServoEmulator(robot=robot, plant="first_order") as emu:  # the host in its own process: wall clock
+        host = subprocess.Popen([sys.executable, "-m", "tests.backends.host_process", emu.port, str(log_path)],
+                                cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE, text=True)
+        try:
+            assert host.stdout.readline().strip() == "moving"
+            time.sleep(0.2)
+            assert np.abs(emu.plant.wheel_speed).min() > 1.5  # commanded (2, 3) rad/s
+            host.send_signal(signal.SIGKILL)
+            killed = time.monotonic()
+            host.wait(timeout=5)
+            stopped = None
+            while time.monotonic() - killed < 2.0 and stopped is None:
+                if np.abs(emu.plant.wheel_speed).max() < 0.05:
+                    stopped = time.monotonic()
+                time.sleep(0.002)
+        finally:
+            host.kill()
+            host.wait(timeout=5)
+        watchdog = emu.hardware.bus_watchdog_ms / 1e3
+        wheel_ids = [w.id for w in emu.hardware.wheels]
+        tripped = max(emu.watchdog_trips[i] for i in wheel_ids) - killed
+    # The servos stop no later than the watchdog time after the kill (+10 ms: the emulator checks every 5 ms);
+    # the wheel speed then falls with the servo's 30 ms time constant: below 0.05 rad/s after ~4 of them.
+    assert 0.0 < tripped <= watchdog + 0.01, tripped
+    assert stopped is not None and stopped - killed <= watchdog + 0.15, stopped
+    log = read_log(log_path)
+    assert log.truncated and len(log.ticks) > 30 and [t["k"] for t in log.ticks] == list(range(len(log.ticks)))
+    print(f"kill -9 -> watchdog stop {tripped * 1e3:.0f} ms, wheels < 0.05 rad/s {(stopped - killed) * 1e3:.0f} ms")
+
+
+# -- late replies ------------------------------------------------------------------------------------
+
+
+def test_late_replies_past_the_sdk_timeout_are_failed_reads_never_an_escaping_exception(robot, tmp_path):
+    # The shipped 34 ms reply timeout; the error status read every tick, so that a late 1-byte error reply is
+    # often taken for the next 8-byte position reply (the case where the SDK's getData raises IndexError).
+    hardware = dataclasses.replace(HardwareConfig.load(robot.description.directory / "hardware.toml", robot),
+                                   error_poll_period=1)
+    with ServoEmulator(robot=robot, plant="first_order", lockstep=1.0 / RATE) as emu:
+        backend = DynamixelBackend(robot, hardware=hardware, port=emu.port)
+        hook = faults_from(emu, 0, Faults(delay=0.03, delay_s=0.05, seed=4))
+        result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=1.5)
+        torque = [servo.table[ADDR_TORQUE_ENABLE] for servo in emu.servos.values()]
+    assert emu.counts["delayed"] >= 3 and result.stats.comm_errors >= emu.counts["delayed"]
+    assert backend.sdk_exceptions >= 1  # late replies were taken for others of another length
+    assert any("expected 8" in t["state"]["health"]["message"] for t in log.ticks if t["state"]["health"]["stale"])
+    assert not log.truncated and [t["k"] for t in log.ticks] == list(range(len(log.ticks)))
+    if result.reason == "completed":  # ridden through
+        assert result.stats.ticks == 150
+    else:  # or a controlled stop with torque off
+        assert result.reason in ("fault", "link_lost") and result.torque_disabled and not any(torque)
+        assert log.events[-1]["event"] == "stop" and any(t["braking"] for t in log.ticks)
