@@ -309,15 +309,15 @@ VALID = {"name": "t", "shape": "box", "pos": [0.7, 0.0, 0.78], "size": [0.3, 0.6
 @pytest.mark.parametrize(
     ("entry", "message"),
     [
-        ({k: v for k, v in VALID.items() if k != "size"}, r"obstacles\[1\] \('t'\): missing field size"),
-        ({**VALID, "shape": "cone"}, r"obstacles\[1\] \('t'\): field shape = 'cone'"),
-        ({**VALID, "size": [0.3, 0.6]}, r"obstacles\[1\] \('t'\): field size = \[0.3, 0.6\]: expected 3"),
-        ({**VALID, "size": [0.3, -0.6, 0.1]}, r"field size = .* must be > 0"),
-        ({**VALID, "pos": [0.7, "x", 0.78]}, r"obstacles\[1\] \('t'\): field pos = "),
-        ({**VALID, "quat": [1.0, 1.0, 0.0, 0.0]}, r"field quat = .*unit quaternion"),
-        ({**VALID, "colour": "red"}, r"obstacles\[1\] \('t'\): unknown field\(s\) \['colour'\]"),
-        ({**VALID, "name": "first"}, r"obstacles\[1\] \('first'\): field name = 'first': duplicate"),
-        ({**VALID, "name": 3}, r"obstacles\[1\]: field name = 3"),
+        ({k: v for k, v in VALID.items() if k != "size"}, r"missing field obstacles\[1\]\.size"),
+        ({**VALID, "shape": "cone"}, r"obstacles\[1\]\.shape = 'cone'"),
+        ({**VALID, "size": [0.3, 0.6]}, r"obstacles\[1\]\.size = \[0.3, 0.6\]: expected 3"),
+        ({**VALID, "size": [0.3, -0.6, 0.1]}, r"size = .*: expected sizes > 0"),
+        ({**VALID, "pos": [0.7, "x", 0.78]}, r"obstacles\[1\]\.pos = "),
+        ({**VALID, "quat": [1.0, 1.0, 0.0, 0.0]}, r"quat = .*unit quaternion"),
+        ({**VALID, "colour": "red"}, r"obstacles\[1\]: unknown field\(s\) \['colour'\]"),
+        ({**VALID, "name": "first"}, r"obstacles\[1\]\.name = 'first': expected a unique name"),
+        ({**VALID, "name": 3}, r"obstacles\[1\]\.name = 3"),
         ("box", r"obstacles\[1\] = 'box': expected a table"),
     ],
 )
@@ -335,7 +335,7 @@ def test_malformed_obstacle_files(tmp_path):
         load_obstacles(bad_toml)
     no_list = tmp_path / "none.toml"
     no_list.write_text('name = "table"\n')
-    with pytest.raises(ConfigError, match="top-level list 'obstacles'"):
+    with pytest.raises(ConfigError, match=r"top level: unknown field\(s\) \['name'\]"):
         load_obstacles(no_list)
     with pytest.raises(ConfigError, match="unknown obstacle file type"):
         load_obstacles(tmp_path / "obstacles.yaml")

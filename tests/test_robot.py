@@ -138,11 +138,11 @@ def _copy_robot(tmp_path, edit):
 
 
 @pytest.mark.parametrize(("edit", "message"), [
-    (lambda t: t.replace('mjcf = "humanoid15.xml"', 'mjcf = "nope.xml"'), "mjcf = 'nope.xml' names no file"),
-    (lambda t: t.replace("wheel_radius = 0.08", "wheel_radius = -1"), "base.wheel_radius = -1.0"),
+    (lambda t: t.replace('mjcf = "humanoid15.xml"', 'mjcf = "nope.xml"'), "mjcf = 'nope.xml': expected the name"),
+    (lambda t: t.replace("wheel_radius = 0.08", "wheel_radius = -1"), "base.wheel_radius = -1: expected a "),
     (lambda t: t.replace('"hip_roll"]', '"hip_rol"]'), "chains.hip: unknown joint 'hip_rol'"),
     (lambda t: t.replace("velocity = 1.0\n", "velocity = [1, 2]\n", 1), "group.hip.velocity"),
-    (lambda t: t.replace("[frames]", "[framez]"), "missing field frames"),
+    (lambda t: t.replace("[frames]", "[framez]"), r"top level: unknown field\(s\) ['framez']"),
     (lambda t: t + "\n[[[", "invalid TOML"),
 ])
 def test_malformed_robot_file_names_the_field(tmp_path, edit, message):

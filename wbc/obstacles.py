@@ -24,10 +24,8 @@ the pairs within the cutoff (``DistanceQuery``).
 
 from __future__ import annotations
 
-import json
 import math
-import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -38,12 +36,8 @@ import numpy as np
 import pinocchio as pin
 
 from wbc.errors import ConfigError
+from wbc.fields import Fields, read_file
 from wbc.robot import RobotModel
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 # Shape name -> (MuJoCo geom type, number of size values).
 SHAPES: dict[str, tuple[int, int]] = {
@@ -64,7 +58,7 @@ ARM_LINKS = ("upper_arm", "forearm", "hand")
 TRUNK_GEOMS = ("torso", "shoulder_bar", "neck", "head", "base_platform", "base_column")
 ADJACENT = {("upper_arm", "shoulder_bar"), ("upper_arm", "forearm"), ("forearm", "hand")}
 
-_FIELDS = {"name", "shape", "pos", "size", "quat"}
+_FIELDS = ("name", "shape", "pos", "size", "quat")
 
 
 @dataclass(frozen=True)
@@ -79,51 +73,31 @@ class Obstacle:
     quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
 
 
-def _vector(entry: Mapping[str, Any], key: str, length: int, where: str) -> np.ndarray:
-    value = entry[key]
-    if (isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence) or len(value) != length
-            or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in value)):
-        raise ConfigError(f"{where}: field {key} = {value!r}: expected {length} finite numbers")
-    return np.array(value, dtype=float)
-
-
 def parse_obstacles(data: Any, source: str = "obstacles") -> list[Obstacle]:
     """Obstacles from parsed JSON/TOML data ``{"obstacles": [...]}``; ``source`` names the file in errors."""
-    if not isinstance(data, Mapping) or "obstacles" not in data:
-        raise ConfigError(f"{source}: expected a top-level list 'obstacles' (TOML: [[obstacles]] tables)")
-    entries = data["obstacles"]
+    top = Fields(data, source)
+    top.keys(("obstacles",), required=("obstacles",))
+    entries = top.get("obstacles")
     if not isinstance(entries, list):
-        raise ConfigError(f"{source}: field obstacles = {entries!r}: expected a list of tables")
+        raise top.error("obstacles", "a list of tables (TOML: [[obstacles]] tables)")
     out: list[Obstacle] = []
-    for i, entry in enumerate(entries):
-        where = f"{source}: obstacles[{i}]"
-        if not isinstance(entry, Mapping):
-            raise ConfigError(f"{where} = {entry!r}: expected a table")
-        if isinstance(entry.get("name"), str):
-            where += f" ({entry['name']!r})"
-        unknown = sorted(set(entry) - _FIELDS)
-        if unknown:
-            raise ConfigError(f"{where}: unknown field(s) {unknown} (fields: {sorted(_FIELDS)})")
-        for key in ("name", "shape", "pos", "size"):
-            if key not in entry:
-                raise ConfigError(f"{where}: missing field {key}")
-        name = entry["name"]
-        if not isinstance(name, str) or not name:
-            raise ConfigError(f"{where}: field name = {name!r}: expected a non-empty string")
+    for i, raw in enumerate(entries):
+        entry = Fields(raw, source, f"obstacles[{i}]")
+        entry.keys(_FIELDS, required=("name", "shape", "pos", "size"))
+        name = entry.string("name")
         if any(o.name == name for o in out):
-            raise ConfigError(f"{where}: field name = {name!r}: duplicate obstacle name")
-        shape = entry["shape"]
+            raise entry.error("name", "a unique name (duplicate obstacle name)")
+        shape = entry.string("shape")
         if shape not in SHAPES:
-            raise ConfigError(f"{where}: field shape = {shape!r}: expected one of {sorted(SHAPES)}")
-        size = _vector(entry, "size", SHAPES[shape][1], where)
+            raise entry.error("shape", f"one of {sorted(SHAPES)}")
+        size = entry.numbers("size", SHAPES[shape][1])
         if np.any(size <= 0):
-            raise ConfigError(f"{where}: field size = {entry['size']!r}: every value must be > 0 (metres)")
-        quat = _vector(entry, "quat", 4, where) if "quat" in entry else np.array([1.0, 0.0, 0.0, 0.0])
+            raise entry.error("size", "sizes > 0 (metres)")
+        quat = entry.numbers("quat", 4) if "quat" in entry.data else np.array([1.0, 0.0, 0.0, 0.0])
         norm = float(np.linalg.norm(quat))
         if abs(norm - 1.0) > 1e-6:
-            raise ConfigError(f"{where}: field quat = {entry['quat']!r}: expected a unit quaternion (w, x, y, z), "
-                              f"norm is {norm:.6g}")
-        out.append(Obstacle(name, shape, _vector(entry, "pos", 3, where), size, quat / norm))
+            raise entry.error("quat", f"a unit quaternion (w, x, y, z), norm is {norm:.6g}")
+        out.append(Obstacle(name, shape, entry.numbers("pos", 3), size, quat / norm))
     return out
 
 
@@ -132,15 +106,7 @@ def load_obstacles(path: str | Path) -> list[Obstacle]:
     path = Path(path)
     if path.suffix not in (".json", ".toml"):
         raise ConfigError(f"{path}: unknown obstacle file type {path.suffix!r} (expected .json or .toml)")
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read obstacle file: {exc.strerror}") from exc
-    try:
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: invalid {path.suffix[1:].upper()}: {exc}") from exc
-    return parse_obstacles(data, str(path))
+    return parse_obstacles(read_file(path), str(path))
 
 
 def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:

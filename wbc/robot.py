@@ -12,27 +12,30 @@ Units: metres and radians. Twists are ordered linear first, ``[v; ω]`` (method.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from wbc.errors import ConfigError, InputError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from wbc.fields import Fields, number, read_file, read_text
 
 _REFERENCES = {
     "world": pin.ReferenceFrame.WORLD,
     "local_world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
     "local": pin.ReferenceFrame.LOCAL,
 }
+# robot.toml: its top-level fields, the frames and groups every robot needs (the hands' tasks and chains use
+# them), the base geometry and the per-joint limits.
+_TOP_FIELDS = ("name", "mjcf", "home_keyframe", "frames", "chains", "base", "limits")
+HAND_FRAMES = ("left_hand", "right_hand")
+_ARM_GROUPS = ("left_arm", "right_arm")
+_BASE_FIELDS = ("wheel_radius", "track_width", "max_wheel_speed")
+LIMIT_FIELDS = ("velocity", "acceleration", "jerk")
 
 
 class Chain(str, Enum):
@@ -87,54 +90,77 @@ class RobotDescription:
     frames: Mapping[str, str]
     groups: Mapping[str, tuple[str, ...]]
     base: BaseGeometry
-    raw_limits: Mapping[str, object] = field(repr=False)
+    # the limits as written, checked positive: {"group": {group: {field: (1 or len(group),)}},
+    # "joint": {joint: {field: value}}}; RobotModel checks the joint names and fills (nv,) arrays
+    raw_limits: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(repr=False)
 
     @classmethod
     def load(cls, robot: str | Path = "humanoid15") -> RobotDescription:
-        """Load ``robot.toml`` from a robot folder, given a robot name (``robots/<name>``) or a folder path."""
+        """Load ``robot.toml`` from a robot folder, given a robot name (``robots/<name>``) or a folder path.
+
+        Every field is checked here (types, ranges, the required frames and groups); the joint and frame
+        names and the MJCF itself are checked by ``RobotModel``. Errors are ``ConfigError`` naming the field.
+        """
         path = Path(robot)
         directory = path if path.is_dir() else robots_directory() / str(robot)
         toml_path = directory / "robot.toml"
         if not toml_path.is_file():
             known = sorted(p.name for p in robots_directory().iterdir() if (p / "robot.toml").is_file())
             raise ConfigError(f"robot {str(robot)!r}: no robot.toml in {directory} (known robots: {known})")
-        try:
-            data = tomllib.loads(toml_path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{toml_path}: invalid TOML: {exc}") from exc
-
-        def need(table: Mapping, key: str, where: str):
-            if key not in table:
-                raise ConfigError(f"{toml_path}: missing field {where}{key}")
-            return table[key]
-
-        mjcf_path = directory / str(need(data, "mjcf", ""))
+        data = Fields(read_file(toml_path), str(toml_path))
+        data.keys(_TOP_FIELDS, required=("mjcf", "frames", "chains", "base", "limits"))
+        mjcf_path = directory / data.string("mjcf")
         if not mjcf_path.is_file():
-            raise ConfigError(f"{toml_path}: field mjcf = {data['mjcf']!r} names no file")
-        base = need(data, "base", "")
-        try:
-            geometry = BaseGeometry(
-                wheel_radius=float(need(base, "wheel_radius", "base.")),
-                track_width=float(need(base, "track_width", "base.")),
-                max_wheel_speed=float(need(base, "max_wheel_speed", "base.")),
-            )
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{toml_path}: [base] values must be numbers: {exc}") from exc
-        for key in ("wheel_radius", "track_width", "max_wheel_speed"):
-            value = getattr(geometry, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{toml_path}: base.{key} = {value!r} must be a positive number")
-        groups = {k: tuple(v) for k, v in need(data, "chains", "").items()}
+            raise data.error("mjcf", "the name of an MJCF file next to robot.toml")
+        frames = data.table("frames")
+        frames.keys(required=HAND_FRAMES)
+        chains = data.table("chains")
+        chains.keys(required=_ARM_GROUPS)
+        groups = {group: chains.strings(group) for group, _ in chains.items()}
+        base = data.table("base")
+        base.keys(_BASE_FIELDS, required=_BASE_FIELDS)
+        limits = data.table("limits")
+        limits.keys(("group", "joint"))
         return cls(
-            name=str(data.get("name", directory.name)),
+            name=data.string("name", directory.name),
             directory=directory,
             mjcf_path=mjcf_path,
-            home_keyframe=str(data.get("home_keyframe", "home")),
-            frames=dict(need(data, "frames", "")),
+            home_keyframe=data.string("home_keyframe", "home"),
+            frames={key: frames.string(key) for key, _ in frames.items()},
             groups=groups,
-            base=geometry,
-            raw_limits=dict(need(data, "limits", "")),
+            base=BaseGeometry(*(base.number(key, above=0) for key in _BASE_FIELDS)),
+            raw_limits={"group": _group_limits(limits.table("group", {}), groups),
+                        "joint": _joint_limits(limits.table("joint", {}))},
         )
+
+
+def _group_limits(table: Fields, groups: Mapping[str, tuple[str, ...]]) -> dict[str, dict[str, np.ndarray]]:
+    """[limits.group.*]: each a known group's velocity, acceleration and jerk, a positive number or one per joint."""
+    out = {}
+    for group, _ in table.items():
+        if group not in groups:
+            raise ConfigError(f"{table.label(group)}: no such group in [chains] (groups: {list(groups)})")
+        spec = table.table(group)
+        spec.keys(LIMIT_FIELDS, required=LIMIT_FIELDS)
+        size = len(groups[group])
+        row = {}
+        for key, value in spec.items():
+            values = value if isinstance(value, list) else [value]
+            if len(values) not in (1, size):
+                raise spec.error(key, f"a number or {size} numbers (one per joint of the group)")
+            row[key] = np.array([number(v, spec.label(key), above=0) for v in values])
+        out[group] = row
+    return out
+
+
+def _joint_limits(table: Fields) -> dict[str, dict[str, float]]:
+    """[limits.joint.*]: per-joint overrides, each a table of positive velocity, acceleration or jerk."""
+    out = {}
+    for joint, _ in table.items():
+        spec = table.table(joint)
+        spec.keys(LIMIT_FIELDS)
+        out[joint] = {key: spec.number(key, above=0) for key, _ in spec.items()}
+    return out
 
 
 class RobotModel:
@@ -154,7 +180,11 @@ class RobotModel:
         if not isinstance(description, RobotDescription):
             description = RobotDescription.load(description)
         self.description = description
-        self.model: pin.Model = pin.buildModelFromMJCF(str(description.mjcf_path))
+        read_text(description.mjcf_path)  # a non-UTF-8 byte: a ConfigError naming the file, not the parser's
+        try:
+            self.model: pin.Model = pin.buildModelFromMJCF(str(description.mjcf_path))
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError(f"{description.mjcf_path}: not a valid MJCF model: {exc}") from None
         self.data: pin.Data = self.model.createData()
         if self.model.nq != self.model.nv:
             raise ConfigError(f"{description.mjcf_path}: only 1-DoF slide/hinge joints are supported "
@@ -163,12 +193,18 @@ class RobotModel:
         self.nv: int = self.model.nv
         self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
         self._joint_index = {name: i for i, name in enumerate(self.joint_names)}
+        toml_path = description.directory / "robot.toml"
         self.group_indices: dict[str, np.ndarray] = {
-            group: self.indices(joints, field=f"chains.{group}") for group, joints in description.groups.items()
+            group: self.indices(joints, field=f"{toml_path}: chains.{group}")
+            for group, joints in description.groups.items()
         }
         self.limits = self._load_limits()
         self.q_home = self._home()
         self._frame_ids: dict[str, int] = {}
+        for key, frame in description.frames.items():
+            if not self.model.existFrame(frame):
+                raise ConfigError(f"{toml_path}: frames.{key} = {frame!r}: not a frame "
+                                  f"(body, site or joint) of {description.mjcf_path.name}")
         self.q = np.full(self.nq, np.nan)
         self._q_key = b""
         self._jacobians: dict[tuple[str, str], np.ndarray] = {}
@@ -201,9 +237,7 @@ class RobotModel:
         for name, value in values.items():
             if name not in self._joint_index:
                 raise InputError(f"q: unknown joint {name!r} (joints: {list(self.joint_names)})")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise InputError(f"q[{name!r}] = {value!r}: expected a finite number")
-            q[self._joint_index[name]] = float(value)
+            q[self._joint_index[name]] = number(value, f"q[{name!r}]", error=InputError)
         return q
 
     def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
@@ -293,35 +327,19 @@ class RobotModel:
     def _load_limits(self) -> KinematicLimits:
         raw = self.description.raw_limits
         where = f"{self.description.directory / 'robot.toml'}: limits"
-        arrays = {key: np.full(self.nv, np.nan) for key in ("velocity", "acceleration", "jerk")}
-        for group, spec in dict(raw.get("group", {})).items():
-            if group not in self.group_indices:
-                raise ConfigError(f"{where}.group.{group}: no such group in [chains]")
-            idx = self.group_indices[group]
-            for key, arr in arrays.items():
-                if key not in spec:
-                    raise ConfigError(f"{where}.group.{group}: missing field {key}")
-                try:
-                    value = np.asarray(spec[key], dtype=float)
-                except (TypeError, ValueError):
-                    value = np.empty(0)
-                if value.ndim == 0:
-                    value = np.full(idx.size, value)
-                if value.shape != idx.shape:
-                    raise ConfigError(f"{where}.group.{group}.{key} = {spec[key]!r}: expected a number or "
-                                      f"{idx.size} numbers")
-                arr[idx] = value
-        for joint, spec in dict(raw.get("joint", {})).items():
+        arrays = {key: np.full(self.nv, np.nan) for key in LIMIT_FIELDS}
+        for group, spec in raw["group"].items():
+            for key, values in spec.items():
+                arrays[key][self.group_indices[group]] = values
+        for joint, spec in raw["joint"].items():
             i = self.indices([joint], field=f"{where}.joint")[0]
-            for key, value in dict(spec).items():
-                if key not in arrays:
-                    raise ConfigError(f"{where}.joint.{joint}: unknown field {key!r}")
-                arrays[key][i] = float(value)
+            for key, value in spec.items():
+                arrays[key][i] = value
         for key, arr in arrays.items():
-            bad = np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))
+            bad = np.flatnonzero(np.isnan(arr))
             if bad.size:
-                raise ConfigError(f"{where}: {key} of joint {self.joint_names[bad[0]]!r} = {arr[bad[0]]} "
-                                  f"(every joint needs a positive finite {key})")
+                raise ConfigError(f"{where}: no {key} for joint {self.joint_names[bad[0]]!r} (every joint needs "
+                                  f"one, from [limits.group] or [limits.joint])")
         q_min = self.model.lowerPositionLimit.copy()
         q_max = self.model.upperPositionLimit.copy()
         bad = np.flatnonzero(q_min >= q_max)

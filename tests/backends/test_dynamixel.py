@@ -210,15 +210,15 @@ def edited(data, edit):
     (lambda d: d["joints"]["neck_pitch"].update(id=4), r"joints\.neck_pitch\.id: id 4 is already used by "
                                                        r"joints\.neck_yaw"),
     (lambda d: d["wheels"]["right"].update(id=1), r"wheels\.right\.id: id 1 is already used by joints\.hip_yaw"),
-    (lambda d: d["joints"]["hip_roll"].pop("zero_offset"), r"joints\.hip_roll: missing field 'zero_offset'"),
+    (lambda d: d["joints"]["hip_roll"].pop("zero_offset"), r"missing field joints\.hip_roll\.zero_offset"),
     (lambda d: d["joints"].pop("neck_yaw"), r"joints: no entry for joint\(s\) \['neck_yaw'\]"),
     (lambda d: d["joints"].update(base_x=d["joints"]["hip_yaw"]), r"joints\.base_x: the base joints"),
-    (lambda d: d["joints"]["hip_yaw"].update(direction=2), r"joints\.hip_yaw\.direction: 2"),
+    (lambda d: d["joints"]["hip_yaw"].update(direction=2), r"joints\.hip_yaw\.direction = 2: expected 1 or -1"),
     (lambda d: d["joints"]["hip_yaw"].update(max=2.0), r"joints\.hip_yaw: limits .* model's range"),
-    (lambda d: d["joints"]["hip_yaw"].update(gain=3), r"joints\.hip_yaw: unknown field 'gain'"),
-    (lambda d: d.pop("baud_rate"), r"baud_rate: missing field"),
-    (lambda d: d.update(baud_rate=12345), r"baud_rate: 12345"),
-    (lambda d: d["wheels"].pop("left"), r"wheels: missing entry 'left'"),
+    (lambda d: d["joints"]["hip_yaw"].update(gain=3), r"joints\.hip_yaw: unknown field\(s\) \['gain'\]"),
+    (lambda d: d.pop("baud_rate"), r"missing field baud_rate"),
+    (lambda d: d.update(baud_rate=12345), r"baud_rate = 12345: expected a Dynamixel baud rate"),
+    (lambda d: d["wheels"].pop("left"), r"missing field wheels\.left"),
 ])
 def test_wrong_hardware_files_name_the_entry(robot, hardware_dict, edit, message):
     with pytest.raises(ConfigError, match=message):

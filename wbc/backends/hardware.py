@@ -9,7 +9,6 @@ Every error names the file, the entry and the field.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,12 +16,8 @@ from typing import Any
 
 from wbc.backends.base import BASE_JOINTS
 from wbc.errors import ConfigError
+from wbc.fields import Fields, read_file
 from wbc.robot import RobotModel
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 MAX_ID = 252  # Protocol 2.0: 253..255 are reserved or broadcast
 BAUD_RATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000)
@@ -84,105 +79,57 @@ class HardwareConfig:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"hardware file {path}: not found")
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
-        return cls.from_dict(data, robot, path)
+        return cls.from_dict(read_file(path), robot, path)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], robot: RobotModel, path: Path = Path("hardware.toml")
                   ) -> HardwareConfig:
         """Validate an already parsed hardware table (see ``load``)."""
-
-        def fail(where: str, text: str) -> ConfigError:
-            return ConfigError(f"{path}: {where}: {text}")
-
-        for key in data:
-            if key not in _TOP_FIELDS:
-                raise fail(key, f"unknown field (expected {list(_TOP_FIELDS)})")
-        for key in _TOP_FIELDS:
-            if key not in data:
-                raise fail(key, "missing field")
-        baud = data["baud_rate"]
+        top = Fields(data, str(path))
+        top.keys(_TOP_FIELDS, required=_TOP_FIELDS)
+        baud = top.integer("baud_rate")
         if baud not in BAUD_RATES:
-            raise fail("baud_rate", f"{baud!r} is not a Dynamixel baud rate {list(BAUD_RATES)}")
-        latency = _number(data["latency_timer_ms"], "latency_timer_ms", fail)
-        if not latency > 0:
-            raise fail("latency_timer_ms", f"{latency!r}: expected a positive number of milliseconds")
-        unit = _number(data["velocity_unit"], "velocity_unit", fail)
-        poll = data["error_poll_period"]
-        if not isinstance(poll, int) or isinstance(poll, bool) or poll < 1:
-            raise fail("error_poll_period", f"{poll!r}: expected a positive integer (ticks)")
+            raise top.error("baud_rate", f"a Dynamixel baud rate {list(BAUD_RATES)}")
+        port = top.string("port")
+        latency = top.number("latency_timer_ms", above=0)
+        unit = top.number("velocity_unit", above=0)
+        poll = top.integer("error_poll_period", at_least=1)
 
         used: dict[int, str] = {}
         joints: dict[int, ServoMap] = {}
         revolute = {robot.joint_names[i]: i for i in range(robot.nq) if robot.joint_names[i] not in BASE_JOINTS}
-        for name, entry in dict(data["joints"]).items():
-            where = f"joints.{name}"
+        table = top.table("joints")
+        for name, _ in table.items():
             if name in BASE_JOINTS:
-                raise fail(where, "the base joints have no servo (the wheels drive the base)")
+                raise ConfigError(f"{table.label(name)}: the base joints have no servo (the wheels drive the base)")
             if name not in revolute:
-                raise fail(where, f"unknown joint {name!r} (joints: {list(revolute)})")
-            servo = _servo(entry, where, _JOINT_FIELDS, fail, name, revolute[name], used)
+                raise ConfigError(f"{table.label(name)}: unknown joint {name!r} (joints: {list(revolute)})")
+            servo = _servo(table.table(name), _JOINT_FIELDS, name, revolute[name], used)
             lo, hi = robot.limits.q_min[servo.q_index], robot.limits.q_max[servo.q_index]
             if not (lo <= servo.min < servo.max <= hi):
-                raise fail(where, f"limits [min, max] = [{servo.min}, {servo.max}] must be increasing and inside "
-                                  f"the model's range [{lo}, {hi}]")
+                raise ConfigError(f"{table.label(name)}: limits [min, max] = [{servo.min}, {servo.max}] must be "
+                                  f"increasing and inside the model's range [{lo}, {hi}]")
             joints[servo.q_index] = servo
         missing = [name for name, i in revolute.items() if i not in joints]
         if missing:
-            raise fail("joints", f"no entry for joint(s) {missing}")
+            raise ConfigError(f"{top.label('joints')}: no entry for joint(s) {missing}")
 
-        wheels = dict(data["wheels"])
-        for side in wheels:
-            if side not in ("left", "right"):
-                raise fail(f"wheels.{side}", "unknown wheel (expected 'left' and 'right')")
-        pair = []
-        for side in ("left", "right"):
-            if side not in wheels:
-                raise fail("wheels", f"missing entry {side!r}")
-            pair.append(_servo(wheels[side], f"wheels.{side}", _WHEEL_FIELDS, fail, f"{side}_wheel", -1, used))
-        return cls(path, str(data["port"]), int(baud), latency, unit, poll, tuple(joints[i] for i in sorted(joints)),
-                   (pair[0], pair[1]))
+        wheels = top.table("wheels")
+        wheels.keys(("left", "right"), required=("left", "right"))
+        left, right = (_servo(wheels.table(side), _WHEEL_FIELDS, f"{side}_wheel", -1, used)
+                       for side in ("left", "right"))
+        return cls(path, port, baud, latency, unit, poll, tuple(joints[i] for i in sorted(joints)), (left, right))
 
 
-def _number(value: Any, where: str, fail: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise fail(where, f"{value!r}: expected a positive number")
-    return float(value)
-
-
-def _finite(value: Any, where: str, fail: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise fail(where, f"{value!r}: expected a finite number")
-    return float(value)
-
-
-def _servo(entry: Any, where: str, fields: tuple[str, ...], fail: Any, name: str, q_index: int,
-           used: dict[int, str]) -> ServoMap:
-    if not isinstance(entry, Mapping):
-        raise fail(where, f"expected a table with fields {list(fields)}")
-    for key in entry:
-        if key not in fields:
-            raise fail(where, f"unknown field {key!r} (expected {list(fields)})")
-    for key in fields:
-        if key not in entry:
-            raise fail(where, f"missing field {key!r}")
-    sid = entry["id"]
-    if not isinstance(sid, int) or isinstance(sid, bool) or not 0 <= sid <= MAX_ID:
-        raise fail(f"{where}.id", f"{sid!r}: expected an integer in [0, {MAX_ID}]")
+def _servo(entry: Fields, fields: tuple[str, ...], name: str, q_index: int, used: dict[int, str]) -> ServoMap:
+    entry.keys(fields, required=fields)
+    sid = entry.integer("id", at_least=0, at_most=MAX_ID)
     if sid in used:
-        raise fail(f"{where}.id", f"id {sid} is already used by {used[sid]}")
-    used[sid] = where
-    direction = entry["direction"]
-    if direction not in (1, -1) or isinstance(direction, bool):
-        raise fail(f"{where}.direction", f"{direction!r}: expected 1 or -1")
-    zero = entry.get("zero_offset", 0)
-    if not isinstance(zero, int) or isinstance(zero, bool) or not 0 <= zero < 4096:
-        raise fail(f"{where}.zero_offset", f"{zero!r}: expected an integer tick in [0, 4095]")
-    lo, hi = -math.inf, math.inf
-    if "min" in fields:
-        lo, hi = (_finite(entry[k], f"{where}.{k}", fail) for k in ("min", "max"))
-    return ServoMap(name, sid, q_index, zero, int(direction),
-                    _number(entry["ticks_per_radian"], f"{where}.ticks_per_radian", fail), lo, hi)
+        raise ConfigError(f"{entry.label('id')}: id {sid} is already used by {used[sid]}")
+    used[sid] = entry.path
+    direction = entry.integer("direction")
+    if direction not in (1, -1):
+        raise entry.error("direction", "1 or -1")
+    zero = entry.integer("zero_offset", 0, at_least=0, at_most=4095)
+    lo, hi = (entry.number("min"), entry.number("max")) if "min" in fields else (-math.inf, math.inf)
+    return ServoMap(name, sid, q_index, zero, direction, entry.number("ticks_per_radian", above=0), lo, hi)
