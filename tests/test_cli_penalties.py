@@ -70,7 +70,7 @@ def test_malformed_obstacle_file_is_a_clear_error(capsys, tmp_path):
     path.write_text('[[obstacles]]\nname = "table"\nshape = "box"\npos = [0.7, 0, 0.78]\nsize = [0.3, 0.6]\n')
     assert main(["analyze", "--obstacles", str(path)]) == 2
     err = capsys.readouterr().err
-    assert "obstacles[0] ('table'): field size = [0.3, 0.6]: expected 3 finite numbers" in err
+    assert "bad.toml: obstacles[0].size = [0.3, 0.6]: expected 3 finite numbers" in err
 
 
 @pytest.mark.parametrize(("flag", "value"), [("--alpha", "-1"), ("--k", "0"), ("--d-min", "nan")])

@@ -290,11 +290,11 @@ def test_diagnostics_report_manipulability_and_timing(robot, table_scene):
 def test_config_from_dict_and_toml(tmp_path):
     config = ControllerConfig.from_dict({"dt": 0.005, "solver": "osqp", "joint_limits": {"margin": 0.02}})
     assert config.dt == 0.005 and config.joint_limits.margin == 0.02
-    with pytest.raises(ConfigError, match=r"controller\.joint_limits: unknown field\(s\) \['margn'\]"):
+    with pytest.raises(ConfigError, match=r"controller: joint_limits: unknown field\(s\) \['margn'\]"):
         ControllerConfig.from_dict({"joint_limits": {"margn": 0.02}})
-    with pytest.raises(ConfigError, match=r"controller\.dt = 'fast'"):
+    with pytest.raises(ConfigError, match=r"controller: dt = 'fast'"):
         ControllerConfig.from_dict({"dt": "fast"})
-    with pytest.raises(ConfigError, match=r"controller\.solver = 'cvxopt'"):
+    with pytest.raises(ConfigError, match=r"controller: solver = 'cvxopt'"):
         ControllerConfig.from_dict({"solver": "cvxopt"})
     with pytest.raises(ConfigError, match=r"obstacles\.stop_distance"):
         ControllerConfig.from_dict({"obstacles": {"stop_distance": 0.5}})

@@ -13,7 +13,8 @@ import numpy as np
 from wbc.analysis.extended import OBSTACLE_MODES, conventional_and_proposed
 from wbc.analysis.penalties import PenaltyParameters
 from wbc.analyze import CHAINS, analyze_configuration, chain_jacobian
-from wbc.errors import WbcError
+from wbc.errors import InputError, WbcError
+from wbc.fields import parse_json, shown
 from wbc.obstacles import Scene, load_obstacles
 from wbc.robot import Chain, RobotModel
 
@@ -23,12 +24,9 @@ ANALYSIS_CUTOFF = 2.0
 
 
 def _parse_q(text: str) -> dict[str, float]:
-    try:
-        values = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise WbcError(f"--q: not valid JSON ({exc.msg} at position {exc.pos}): {text!r}") from exc
+    values = parse_json(text, "--q", InputError)
     if not isinstance(values, dict):
-        raise WbcError(f"--q: expected a JSON object of joint name to radians, got {text!r}")
+        raise InputError(f"--q: expected a JSON object of joint name to radians, got {shown(text)}")
     return values
 
 
@@ -70,7 +68,7 @@ def _table(report: dict[str, Any]) -> str:
 
 def _analyze(args: argparse.Namespace) -> int:
     robot = RobotModel(args.robot)
-    q = robot.q_from_dict(_parse_q(args.q)) if args.q else robot.q_home.copy()
+    q = robot.q_home.copy() if args.q is None else robot.q_from_dict(_parse_q(args.q))
     report = analyze_configuration(robot, q, args.chain, args.span)
     report.update(_penalty_report(robot, q, args))
     print(json.dumps(report, indent=None if args.compact else 2) if args.json else _table(report))

@@ -30,7 +30,6 @@ field. ``reset()`` returns the controller to its just-built state, so runs are r
 from __future__ import annotations
 
 import math
-import sys
 import time
 import typing
 from collections.abc import Mapping, Sequence
@@ -46,18 +45,15 @@ from wbc.base_kinematics import wheel_speeds
 from wbc.constraints.base import Constraint
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.nonholonomic import NonHolonomicBase
+from wbc.constraints.obstacles import check_parameters as check_obstacle_parameters
 from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 from wbc.errors import ConfigError, WbcError
+from wbc.fields import Fields, integer, number, read_toml
 from wbc.qp import QP, SOLVERS
 from wbc.robot import Chain, RobotModel
 from wbc.smoothing import Smoother
 from wbc.state import Command, RobotState
 from wbc.tasks.base import Task
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 
 class SolveError(WbcError, RuntimeError):
@@ -78,8 +74,8 @@ class JointLimitConfig:
     weighting: bool = True
 
     def __post_init__(self) -> None:
-        _check(np.isfinite(self.margin) and self.margin >= 0, "margin", self.margin, "a number >= 0")
-        _check(np.isfinite(self.braking) and 0 < self.braking <= 1, "braking", self.braking, "a number in (0, 1]")
+        number(self.margin, "margin", at_least=0)
+        number(self.braking, "braking", above=0, at_most=1)
 
 
 @dataclass
@@ -100,9 +96,8 @@ class ObstacleConfig:
     weighting: bool = True
 
     def __post_init__(self) -> None:
-        _check(np.isfinite(self.stop_distance) and 0 <= self.stop_distance < self.influence_distance,
-               "stop_distance", self.stop_distance, f"a number in [0, influence_distance = {self.influence_distance})")
-        _check(np.isfinite(self.gain) and self.gain > 0, "gain", self.gain, "a positive speed (m/s)")
+        check_obstacle_parameters(self.influence_distance, self.stop_distance, self.gain, self.deceleration,
+                                  self.jerk, self.capacity_share, self.max_approach_speed, self.lag_margin)
 
 
 @dataclass
@@ -145,17 +140,15 @@ class ControllerConfig:
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
 
     def __post_init__(self) -> None:
-        _check(np.isfinite(self.dt) and self.dt > 0, "dt", self.dt, "a positive period in seconds")
+        number(self.dt, "dt", above=0)
         _check(self.solver in SOLVERS, "solver", self.solver, f"one of {list(SOLVERS)}")
-        _check(np.isfinite(self.regularization) and self.regularization > 0, "regularization",
-               self.regularization, "a positive number")
-        _check(np.isfinite(self.metric_cap) and self.metric_cap >= 1, "metric_cap", self.metric_cap, "a number >= 1")
-        _check(np.isfinite(self.tolerance) and self.tolerance > 0, "tolerance", self.tolerance, "a positive number")
+        number(self.regularization, "regularization", above=0)
+        number(self.metric_cap, "metric_cap", at_least=1)
+        number(self.tolerance, "tolerance", above=0)
         for name in ("velocity_scale", "acceleration_scale"):
-            value = getattr(self, name)
-            _check(np.isfinite(value) and 0 < value <= 1, name, value, "a number in (0, 1]")
-        _check(self.max_task_rate > 0, "max_task_rate", self.max_task_rate, "a positive rate in 1/s (inf: no cap)")
-        _check(self.diagnostics_every >= 0, "diagnostics_every", self.diagnostics_every, "an integer >= 0")
+            number(getattr(self, name), name, above=0, at_most=1)
+        number(self.max_task_rate, "max_task_rate", above=0, finite=False)  # inf: no cap
+        integer(self.diagnostics_every, "diagnostics_every", at_least=0)
         _check(self.chain in {c.value for c in Chain}, "chain", self.chain, f"one of {[c.value for c in Chain]}")
 
     @classmethod
@@ -167,39 +160,32 @@ class ControllerConfig:
     def from_toml(cls, path: str | Path) -> ControllerConfig:
         """Load a TOML file whose top level holds the fields (nested tables for joint_limits, obstacles)."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_toml(path), str(path))
 
 
-def _from_mapping(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where} = {data!r}: expected a table")
+def _from_mapping(cls: type, data: Any, source: str, path: str = "") -> Any:
+    """``cls`` from the table at ``path`` of ``source``: each field read as its annotated type (its range is
+    the dataclass's own check), errors naming ``source: path.field``."""
+    table = Fields(data, source, path)
+    table.keys(f.name for f in fields(cls))
     hints = typing.get_type_hints(cls)
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown} (fields: {sorted(known)})")
-    kwargs = {}
-    for name, value in data.items():
-        kind, path = hints[name], f"{where}.{name}"
+    kwargs: dict[str, Any] = {}
+    for name, value in table.items():
+        kind = hints[name]
         if is_dataclass(kind):
-            kwargs[name] = _from_mapping(kind, value, path)
-            continue
-        number = isinstance(value, (int, float)) and not isinstance(value, bool)
-        ok = {bool: isinstance(value, bool), int: number and float(value).is_integer(), float: number,
-              str: isinstance(value, str)}[kind]
-        if not ok:
-            raise ConfigError(f"{path} = {value!r}: expected a {kind.__name__}")
-        kwargs[name] = kind(value)
+            kwargs[name] = _from_mapping(kind, value, source, table.name(name))
+        elif kind is bool:
+            kwargs[name] = table.boolean(name)
+        elif kind is int:
+            kwargs[name] = table.integer(name)
+        elif kind is float:
+            kwargs[name] = table.number(name, finite=False)  # whether inf is allowed is the dataclass's check
+        else:
+            kwargs[name] = table.string(name)
     try:
         return cls(**kwargs)
     except ConfigError as exc:
-        raise ConfigError(f"{where}.{exc}") from None
+        raise ConfigError(f"{source}: {path + '.' if path else ''}{exc}") from None
 
 
 def standard_constraints(robot: RobotModel, config: ControllerConfig | None = None,

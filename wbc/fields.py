@@ -52,25 +52,27 @@ def read_text(path: Path) -> str:
         raise ConfigError(f"{path}: not UTF-8 text: byte {raw[exc.start]:#04x} on line {line}") from None
 
 
-def parse_json(text: str, where: str) -> Any:
-    """JSON ``text``; ``ConfigError`` naming ``where`` if it is not valid JSON."""
+def parse_json(text: str, where: str, error: type[Exception] = ConfigError) -> Any:
+    """JSON ``text``; ``error`` naming ``where`` if it is not valid JSON."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"{where}: invalid JSON ({exc.msg} at position {exc.pos})") from None
+        raise error(f"{where}: not valid JSON ({exc.msg} at position {exc.pos}): {shown(text)}") from None
     except (ValueError, RecursionError) as exc:  # integers beyond the digit limit, nesting beyond the stack
-        raise ConfigError(f"{where}: invalid JSON: {exc}") from None
+        raise error(f"{where}: not valid JSON: {exc}") from None
 
 
-def read_file(path: Path) -> Any:
-    """A TOML or JSON file (by suffix ``.json``, else TOML) parsed; ``ConfigError`` naming the file."""
-    text = read_text(path)
-    if path.suffix == ".json":
-        return parse_json(text, str(path))
+def parse_toml(text: str, where: str) -> dict[str, Any]:
+    """TOML ``text``; ``ConfigError`` naming ``where`` if it is not valid TOML."""
     try:
         return tomllib.loads(text)
     except (ValueError, RecursionError) as exc:  # TOMLDecodeError is a ValueError, as is a too-long integer
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+        raise ConfigError(f"{where}: invalid TOML: {exc}") from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file, read and parsed; ``ConfigError`` naming the file."""
+    return parse_toml(read_text(path), str(path))
 
 
 def _fail(error: type[Exception], field: str, value: Any, expected: str) -> Exception:

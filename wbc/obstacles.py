@@ -36,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbc.errors import ConfigError
-from wbc.fields import Fields, read_file
+from wbc.fields import Fields, parse_json, parse_toml, read_text
 from wbc.robot import RobotModel
 
 # Shape name -> (MuJoCo geom type, number of size values).
@@ -106,7 +106,8 @@ def load_obstacles(path: str | Path) -> list[Obstacle]:
     path = Path(path)
     if path.suffix not in (".json", ".toml"):
         raise ConfigError(f"{path}: unknown obstacle file type {path.suffix!r} (expected .json or .toml)")
-    return parse_obstacles(read_file(path), str(path))
+    parse = parse_json if path.suffix == ".json" else parse_toml
+    return parse_obstacles(parse(read_text(path), str(path)), str(path))
 
 
 def default_self_pairs(geom_names: Sequence[str]) -> list[tuple[str, str]]:

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbc.errors import ConfigError, InputError
-from wbc.fields import Fields, number, read_file, read_text
+from wbc.fields import Fields, number, read_text, read_toml
 
 _REFERENCES = {
     "world": pin.ReferenceFrame.WORLD,
@@ -107,7 +107,7 @@ class RobotDescription:
         if not toml_path.is_file():
             known = sorted(p.name for p in robots_directory().iterdir() if (p / "robot.toml").is_file())
             raise ConfigError(f"robot {str(robot)!r}: no robot.toml in {directory} (known robots: {known})")
-        data = Fields(read_file(toml_path), str(toml_path))
+        data = Fields(read_toml(toml_path), str(toml_path))
         data.keys(_TOP_FIELDS, required=("mjcf", "frames", "chains", "base", "limits"))
         mjcf_path = directory / data.string("mjcf")
         if not mjcf_path.is_file():

@@ -16,7 +16,7 @@ from typing import Any
 
 from wbc.backends.base import BASE_JOINTS
 from wbc.errors import ConfigError
-from wbc.fields import Fields, read_file
+from wbc.fields import Fields, read_toml
 from wbc.robot import RobotModel
 
 MAX_ID = 252  # Protocol 2.0: 253..255 are reserved or broadcast
@@ -79,7 +79,7 @@ class HardwareConfig:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"hardware file {path}: not found")
-        return cls.from_dict(read_file(path), robot, path)
+        return cls.from_dict(read_toml(path), robot, path)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], robot: RobotModel, path: Path = Path("hardware.toml")

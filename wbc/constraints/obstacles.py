@@ -42,8 +42,23 @@ import numpy as np
 from wbc.analysis.penalties import D_EFF_MIN, WEIGHT_CAP, PenaltyParameters
 from wbc.constraints.base import REST_PRODUCT, Constraint, Rows
 from wbc.errors import ConfigError
+from wbc.fields import number
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel
+
+
+def check_parameters(influence_distance: float, stop_distance: float, gain: float, deceleration: float,
+                     jerk: float, capacity_share: float, max_approach_speed: float, lag_margin: float,
+                     prefix: str = "") -> None:
+    """``ConfigError`` naming ``prefix`` + the field unless every damper parameter is in its range: the one
+    check behind ``ObstacleConstraint`` and ``ControllerConfig.obstacles`` (so a config file fails at load)."""
+    d_i = number(influence_distance, f"{prefix}influence_distance", above=0)
+    d_s = number(stop_distance, f"{prefix}stop_distance", at_least=0, below=d_i)
+    number(lag_margin, f"{prefix}lag_margin", at_least=0, below=d_i - d_s)
+    for label, value in (("gain", gain), ("deceleration", deceleration), ("jerk", jerk),
+                         ("max_approach_speed", max_approach_speed)):
+        number(value, prefix + label, above=0)
+    number(capacity_share, f"{prefix}capacity_share", above=0, at_most=1)
 
 
 class ObstacleConstraint(Constraint):
@@ -66,25 +81,14 @@ class ObstacleConstraint(Constraint):
                  max_approach_speed: float = 1.5, lag_margin: float = 0.015, capacity_share: float = 0.5,
                  name: str | None = None) -> None:
         super().__init__(name)
-        if not (np.isfinite(stop_distance) and 0 <= stop_distance < influence_distance):
-            raise ConfigError(f"{self.name}: need 0 <= stop_distance ({stop_distance!r}) < influence_distance "
-                              f"({influence_distance!r}), metres")
+        check_parameters(influence_distance, stop_distance, gain, deceleration, jerk, capacity_share,
+                         max_approach_speed, lag_margin, prefix=f"{self.name}.")
         if influence_distance > scene.cutoff:
             raise ConfigError(f"{self.name}.influence_distance = {influence_distance!r} exceeds the scene's "
                               f"cutoff {scene.cutoff} m")
-        if not (np.isfinite(gain) and gain > 0):
-            raise ConfigError(f"{self.name}.gain = {gain!r}: expected a positive speed in m/s")
-        for label, value in (("deceleration", deceleration), ("jerk", jerk)):
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"{self.name}.{label} = {value!r}: expected a positive number")
         self.deceleration, self.jerk = float(deceleration), float(jerk)
         self.max_approach_speed = float(max_approach_speed)
-        if not (np.isfinite(lag_margin) and 0 <= lag_margin < influence_distance - stop_distance):
-            raise ConfigError(f"{self.name}.lag_margin = {lag_margin!r}: expected a number in "
-                              f"[0, influence_distance − stop_distance)")
         self.lag_margin = float(lag_margin)
-        if not (np.isfinite(capacity_share) and 0 < capacity_share <= 1):
-            raise ConfigError(f"{self.name}.capacity_share = {capacity_share!r}: expected a number in (0, 1]")
         self.capacity_share = float(capacity_share)
         self.scene = scene
         self.d_i, self.d_s, self.gain = float(influence_distance), float(stop_distance), float(gain)
