@@ -119,6 +119,10 @@ ROBOT_CASES = {
     "mjcf_not_a_string": (lambda t: t.replace('mjcf = "humanoid15.xml"', "mjcf = 5"),
                           "mjcf = 5: expected a non-empty string"),
     "name_a_list": (lambda t: t.replace('name = "humanoid15"', 'name = ["h"]'), "name = ['h']"),
+    "home_keyframe_unknown": (lambda t: t.replace('home_keyframe = "home"', 'home_keyframe = "rest"'),
+                              "home_keyframe = 'rest': no such keyframe in humanoid15.xml (keyframes: ['home'"),
+    "home_keyframe_a_number": (lambda t: t.replace('home_keyframe = "home"', "home_keyframe = 0"),
+                               "home_keyframe = 0: expected a non-empty string"),
     "unknown_top_field": (lambda t: _top(t, "colour = 1"), "top level: unknown field(s) ['colour']"),
     "invalid_toml": (lambda t: t + "\n[[[", "invalid TOML"),
     "not_utf8": (_not_utf8, "not UTF-8 text: byte 0xff on line 1"),
@@ -141,13 +145,15 @@ def test_a_missing_field_prints_its_path_once(tmp_path):
 
 
 @pytest.mark.parametrize(("mjcf", "fragment"), [
-    (lambda x: "this is not XML", "not a valid MJCF model"),
+    (lambda x: "this is not XML", "not a valid MJCF model: line 1: expected <"),
+    (lambda x: "<robot/>", "not a valid MJCF model: This is not a standard mujoco model"),
+    (lambda x: "<mujoco/>", "not a valid MJCF model: MJCF parser: no body found"),
     (lambda x: x.replace("<mujoco", "<mujoco\n<!-- \xff -->", 1).encode("latin-1"), "not UTF-8 text"),
 ])
 def test_malformed_mjcf(tmp_path, mjcf, fragment):
     with pytest.raises(ConfigError) as exc:
         RobotModel(_robot_copy(tmp_path, mjcf=mjcf))
-    _expect(exc, "humanoid15.xml", fragment)
+    assert "\n" not in _expect(exc, "humanoid15.xml", fragment)  # the parser's multi-line text, as one line
 
 
 # -- hardware.toml ----------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ Units: metres and radians. Twists are ordered linear first, ``[v; ω]`` (method.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
@@ -184,7 +185,10 @@ class RobotModel:
         try:
             self.model: pin.Model = pin.buildModelFromMJCF(str(description.mjcf_path))
         except (RuntimeError, ValueError) as exc:
-            raise ConfigError(f"{description.mjcf_path}: not a valid MJCF model: {exc}") from None
+            # Pinocchio's text: a C++ location then "message:", or an XML error "<path>(<line>): ..."; one line
+            detail = " ".join(str(exc).split("message:")[-1].split())
+            detail = re.sub(re.escape(str(description.mjcf_path)) + r"\((\d+)\)", r"line \1", detail)
+            raise ConfigError(f"{description.mjcf_path}: not a valid MJCF model: {detail}") from None
         self.data: pin.Data = self.model.createData()
         if self.model.nq != self.model.nv:
             raise ConfigError(f"{description.mjcf_path}: only 1-DoF slide/hinge joints are supported "
@@ -352,5 +356,6 @@ class RobotModel:
         key = self.description.home_keyframe
         refs = self.model.referenceConfigurations
         if key not in refs:
-            raise ConfigError(f"{self.description.mjcf_path}: no keyframe {key!r} (home_keyframe)")
+            raise ConfigError(f"{self.description.directory / 'robot.toml'}: home_keyframe = {key!r}: no such "
+                              f"keyframe in {self.description.mjcf_path.name} (keyframes: {[e.key() for e in refs]})")
         return np.array(refs[key], dtype=float)
