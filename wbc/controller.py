@@ -451,13 +451,16 @@ class Controller:
         return brake
 
     def _joint_path(self, path: np.ndarray) -> np.ndarray:
-        """Joint displacements (k, nv) of smoother displacements (k, n): the base's path along its heading."""
+        """Joint displacements (k, nv) of smoother displacements (k, n) along a path from the current position
+        (first row zero): the base moves along its path s, integrated over the heading at the midpoints as
+        ``_command`` does per tick."""
         out = np.empty((path.shape[0], self.robot.nv))
         out[:, self._joints] = path[:, self._offset:]
         if self._base is not None:
             bx, by, byaw = self._base
-            yaw = float(self.robot.q[byaw])
-            out[:, bx], out[:, by] = math.cos(yaw) * path[:, 0], math.sin(yaw) * path[:, 0]
+            yaw = float(self.robot.q[byaw]) + path[:, 1]
+            ds, mid = np.diff(path[:, 0], prepend=0.0), 0.5 * (yaw + np.r_[yaw[0], yaw[:-1]])
+            out[:, bx], out[:, by] = np.cumsum(ds * np.cos(mid)), np.cumsum(ds * np.sin(mid))
             out[:, byaw] = path[:, 1]
         return out
 

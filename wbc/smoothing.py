@@ -187,11 +187,11 @@ class Smoother:
         return np.count_nonzero(np.less(reach, room, out=self._inside)) == self.n
 
     def stop_path(self, samples: int = STOP_SAMPLES) -> np.ndarray:
-        """Positions (samples, n) along the time-optimal stop from the current state, at evenly spaced times
-        of its duration, the last at its end."""
+        """Positions (samples + 1, n) along the time-optimal stop from the current state, at evenly spaced times
+        of its duration from its start (the current position) to its end."""
         self._plan_stop()
         trajectory = self._stop_trajectory
-        times = np.linspace(trajectory.duration / samples, trajectory.duration, samples)
+        times = np.linspace(0.0, trajectory.duration, samples + 1)
         return np.array([trajectory.at_time(float(t))[0] for t in times], dtype=float)
 
     def _plan_stop(self) -> None:

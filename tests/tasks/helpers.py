@@ -27,8 +27,10 @@ def fd_jacobian_error(task: Task, robot: RobotModel, q: np.ndarray, h: float = 1
 
 def generic_objective(task: Task, robot: RobotModel) -> Objective:
     """The dense formula of ``wbc.tasks.base`` from the task's error and Jacobian, H = JᵀWJ + μI and
-    c = gain·JᵀWe, to compare with a task's objective (whatever its form)."""
+    c = gain·JᵀWe, e the error the QP uses (``Task.saturated_error``), to compare with a task's objective (whatever
+    its form)."""
     e, J = task.compute_error_and_jacobian(robot)
+    e = task.saturated_error(e.copy())
     w = np.broadcast_to(task.weight, e.shape)
     mu = task.lm_damping * float(e @ (w * e))
     return Objective(J.T @ (w[:, None] * J) + mu * np.eye(J.shape[1]), task.gain * (J.T @ (w * e)))

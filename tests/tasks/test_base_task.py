@@ -23,7 +23,8 @@ def test_pose_jacobian_objective_and_closed_loop(robot):
     fast, generic = task.compute_qp_objective(robot), generic_objective(task, robot)
     assert np.allclose(fast.H, generic.H, atol=1e-14) and np.allclose(fast.c, generic.c, atol=1e-14)
     task.lm_damping = 0.0
-    before, after = descend(task, robot, q, steps=2)
+    # the (x, y) error enters saturated at 0.2 m: linear steps of 0.2 m until within it, then exact
+    before, after = descend(task, robot, q, steps=20)
     assert after < 1e-6 * before
 
 

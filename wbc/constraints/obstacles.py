@@ -31,13 +31,13 @@ infeasible. A row that the joints' velocity limits could not make bind (h ≥ Σ
 Stop check (``stop_check``): the rows shape the QP's step, but the jerk-limited command can lag it, and a
 QP whose rows were floored at what the acceleration box can do (``wbc.qp``) asks no more than the joints
 have. The distance itself is held on the command: the controller's smoother asks, for its candidate state,
-whether the time-optimal stop from it keeps every pair at d ≥ min(d_s, d) (no closer than now when a start
-is already inside d_s): first by a linear bound over a box that holds the stop's per-joint excursions, with a
-curvature allowance (``surely_clear``, cheap, conservative), else by the exact distances at samples of the
-stop itself (``stop_check``: linearised at the measured q, a 0.4 rad stop of a hand toward the torso was
-predicted 12 mm farther than it came, and a box of the joints' extrema counts opposing motions of hip and
-arm as if they added up). If not, the joints that move the failing pairs brake (``wbc.smoothing``, guard), so
-by induction the command never comes closer than d_s.
+whether the time-optimal stop from it keeps every pair at its stop floor, d_s + ``SAMPLING_MARGIN`` (or the
+pair's own distance if it is already closer: no closer than now). First by a linear bound over a box that
+holds the stop's per-joint excursions, with a curvature allowance (``surely_clear``: cheap, conservative),
+else by the exact distances at samples of the stop itself (``stop_check``; linearised at the measured q, a
+0.4 rad stop of a hand toward the torso was predicted 12 mm farther than it came, and a box of the joints'
+extrema counts opposing motions of hip and arm as if they added up). If not, the joints that move the
+failing pairs brake (``wbc.smoothing``, guard), so by induction the command never comes closer than d_s.
 
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| unless joint i last moved so as to lower the
 potential F = Σ f(d) (then 1; a resting joint keeps its weight, ``REST_PRODUCT``; method.md 5, P eqs 19-22),
@@ -60,6 +60,9 @@ from wbc.robot import RobotModel
 # A pair already inside d_s must come no closer, up to round-off: the stop from rest has a zero excursion only
 # to ~1e-17, which must not read as an approach (m).
 STOP_TOLERANCE = 1e-9
+# The stop check samples the stop (``Smoother.stop_path``, ~40 ms apart) and can miss a dip between samples;
+# measured: 0.2 mm below the samples' minimum on a base turning at 0.7 rad/s. The check keeps this much more (m).
+SAMPLING_MARGIN = 1e-3
 # The length (m) that scales the curvature allowance of ``surely_clear``: a point at 1 m from a joint's axis
 # moves off its tangent by ½·θ² m over θ rad. The exact check follows wherever the allowance does not clear.
 CURVATURE_LENGTH = 1.0
@@ -257,11 +260,13 @@ class ObstacleConstraint(Constraint):
         return weight
 
     def _stop_floor(self, dist: np.ndarray) -> np.ndarray:
-        return np.minimum(dist, self.d_s) - STOP_TOLERANCE
+        """The distance (m) a stop must keep, per pair at distance ``dist``: d_s plus the sampling margin, or the
+        pair's own distance if it is already closer."""
+        return np.minimum(dist, self.d_s + SAMPLING_MARGIN) - STOP_TOLERANCE
 
     def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
-        """Whether every pair surely keeps d ≥ min(d_s, d) for any joint displacement in the box [``low``,
-        ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i), less the
+        """Whether every pair surely keeps its stop floor (``_stop_floor``) for any joint displacement in the box
+        [``low``, ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i), less the
         curvature allowance ½·``CURVATURE_LENGTH``·(Σ_i max(|low_i|, |high_i|))², at or above it (the cheap
         test before ``stop_check``)."""
         _, dist, jac = self._pairs(robot)
@@ -273,8 +278,8 @@ class ObstacleConstraint(Constraint):
         return bool(np.all(worst >= self._stop_floor(dist)))
 
     def stop_check(self, robot: RobotModel, path: np.ndarray) -> np.ndarray | None:
-        """None if every pair keeps d ≥ min(d_s, d) (d at robot.q) at each configuration (row) of ``path``
-        (k, nq), samples of a stop, measured exactly (``Scene.pair_distances``); else the mask (nv,) of the
+        """None if every pair keeps its stop floor (``_stop_floor``, of d at robot.q) at each configuration (row)
+        of ``path`` (k, nq), samples of a stop, measured exactly (``Scene.pair_distances``); else the mask (nv,) of the
         joints that move the pairs that do not (every joint if such a pair is beyond the cutoff at robot.q)."""
         query = self.distances(robot)
         floor = self._stop_floor(query.distance)  # d is +inf beyond the cutoff: the floor there is d_s

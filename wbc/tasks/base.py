@@ -9,10 +9,16 @@ e(q + Δq) ≈ (1 − gain)·e(q), i.e. it contributes
 to the objective, so H += JᵀWJ + μI and c += gain·JᵀW e: the least-squares ``Objective`` with rows √W J and
 residual gain·√W e. ``weight`` W is a scalar or a (k,) vector of per-row weights (cost units:
 1/(error unit)²).
+
+Errors that grow with the distance to a target (a hand position, a base position) enter the QP saturated
+(``saturate``, ``MAX_POSITION_ERROR``): any finite target, however far, asks for the same step as one at that
+distance in its direction, so a target 1e12 m away gives the same command as one 0.2 m away and no term of the
+QP carries numbers near 1e12. The reported error (``compute_error``) is not saturated.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -78,6 +84,30 @@ class Objective:
             c.setflags(write=False)
             self._c = c
         return self._c
+
+
+# The largest position error a task hands to the QP (m): with the default gain cap (0.1 at 100 Hz) it asks for
+# 2 cm a tick, beyond what any joint's velocity limit delivers, so saturation never slows a reach.
+MAX_POSITION_ERROR = 0.2
+
+
+def saturate(e: np.ndarray, limit: float) -> np.ndarray:
+    """Scale the error ``e`` (k,) in place to Euclidean norm ≤ ``limit``, keeping its direction; returns e. Any
+    finite e: scaled by its largest entry first, so the norm cannot overflow."""
+    peak = float(np.max(np.abs(e))) if e.size else 0.0
+    if peak * math.sqrt(e.size) <= limit:  # ‖e‖ ≤ √k·max|e|: nothing to do (the common case)
+        return e
+    e /= peak
+    norm = float(np.linalg.norm(e))
+    e *= min(peak, limit / norm)
+    return e
+
+
+def check_limit(value: float, field: str) -> float:
+    """A positive error limit (m), or an ``InputError`` naming ``field``."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0):
+        raise InputError(f"{field} = {value!r}: expected a positive distance in metres")
+    return float(value)
 
 
 def finite_array(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
@@ -191,9 +221,15 @@ class Task(ABC):
         """(e, J) together; tasks override it when both share work (a placement, a logarithm)."""
         return self.compute_error(robot), self.compute_jacobian(robot)
 
+    def saturated_error(self, e: np.ndarray) -> np.ndarray:
+        """The error (k,) the QP term uses, from ``compute_error``'s e (module docstring; may write e): e itself
+        unless the task saturates it."""
+        return e
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         """The task's term of the QP objective (see the module docstring)."""
         e, J = self.compute_error_and_jacobian(robot)
+        e = self.saturated_error(e)
         sw = np.sqrt(np.broadcast_to(self.weight, e.shape))
         sw_e = sw * e
         mu = self.lm_damping * float(sw_e @ sw_e) if self.lm_damping > 0.0 else 0.0

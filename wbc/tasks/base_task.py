@@ -9,7 +9,9 @@ task's business.
   pose plus v*·dt, i.e. e = −v*·dt (3,) with the same J; with gain 1 the objective alone gives
   Δq_base = v*·dt. v* = (ẋ, ẏ, ψ̇) in world axes, or (forward, left, ψ̇) in base axes with ``frame='base'``.
 
-The mode is the one of the last setter. Weight (3,) or a number: 1/m² on x, y and 1/rad² on yaw.
+The mode is the one of the last setter. Weight (3,) or a number: 1/m² on x, y and 1/rad² on yaw. The QP term
+uses the (x, y) error saturated at ``max_position_error`` (``wbc.tasks.base``), so a goal or a velocity request
+however large asks for the same step as one that far in its direction.
 """
 
 from __future__ import annotations
@@ -20,15 +22,25 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array, selection_objective
+from wbc.tasks.base import (
+    MAX_POSITION_ERROR,
+    Objective,
+    Task,
+    check_limit,
+    finite_array,
+    saturate,
+    selection_objective,
+)
 
 
 class BaseTask(Task):
     """Base pose or velocity task; see the module docstring. ``dt`` (s) is needed for velocity mode."""
 
     def __init__(self, robot: RobotModel, weight: float | np.ndarray = 1.0, dt: float | None = None,
-                 gain: float = 1.0, lm_damping: float = 0.0, name: str | None = None) -> None:
+                 gain: float = 1.0, lm_damping: float = 0.0, name: str | None = None,
+                 max_position_error: float = MAX_POSITION_ERROR) -> None:
         name = name or "BaseTask"
+        self.max_position_error = check_limit(max_position_error, f"{name}.max_position_error")
         if "base" not in robot.group_indices or robot.group_indices["base"].size != 3:
             raise InputError(f"{name}: robot {robot.description.name!r} has no 3-joint 'base' group")
         if np.asarray(weight, dtype=float).shape not in ((), (3,)):
@@ -87,5 +99,9 @@ class BaseTask(Task):
         return self._J
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
-        return selection_objective(self.nv, self.indices, self.compute_error(robot), self.weight, self.gain,
-                                   self.lm_damping)
+        e = self.saturated_error(self.compute_error(robot))
+        return selection_objective(self.nv, self.indices, e, self.weight, self.gain, self.lm_damping)
+
+    def saturated_error(self, e: np.ndarray) -> np.ndarray:
+        saturate(e[:2], self.max_position_error)
+        return e

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array
+from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit, finite_array, saturate
 
 POSE_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
 _ROTATION_TOL = 1e-6
@@ -71,13 +71,21 @@ def pose_error_and_jacobian(R: np.ndarray, p: np.ndarray, J: np.ndarray, R_targe
     return np.concatenate((e_p, e_R)), np.concatenate((J_p, J_R))
 
 
+def saturated_pose_error(e: np.ndarray, rows: slice, limit: float) -> np.ndarray:
+    """A pose error (k,) of the ``rows`` with its position part saturated at ``limit`` m (in place)."""
+    if rows.start == 0:
+        saturate(e[:3], limit)
+    return e
+
+
 class PoseObjective:
     """The QP term ‖√W (J_e Δq + gain·e)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
 
     With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``), J_e = L·Ω·J where
     Ω (6, 6) optionally rotates J into those axes (``RelativeFrameTask``) and L = blkdiag(I₃, Jlog₃(R_err)ᵀ)
     (module docstring). One 6×6 row transform B = √W·L·Ω and one product give the rows Ã = B J (k, nv) of
-    the least-squares ``Objective`` (residual gain·√W e): the fewest NumPy calls per tick. The buffers
+    the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
+    ``max_position_error``, ``wbc.tasks.base.saturate``): the fewest NumPy calls per tick. The buffers
     belong to one task, so one instance per task.
     """
 
@@ -100,6 +108,7 @@ class PoseObjective:
             self._set_weights(task)
         if self._position:
             np.subtract(p, p_target, out=self._e_p)
+            saturate(self._e_p, task.max_position_error)
             if rotation is not None:
                 np.multiply(self._sw_p, rotation, out=self._B_p)
         if self._orientation:
@@ -167,14 +176,18 @@ class FrameTask(Task):
         position_weight, orientation_weight: 1/m² and 1/rad², a number or 3 per-axis values (world axes).
         mode: 'pose' (6 rows), 'position' or 'orientation' (3 rows).
         gain, lm_damping, name: see ``wbc.tasks.base``.
+        max_position_error: m, the position error the QP term uses is saturated at it (``wbc.tasks.base``).
 
-    A target far out of reach is fine: the QP makes the best step it can.
+    A target far out of reach is fine: the QP makes the best step it can, the same for any target farther
+    than ``max_position_error`` in one direction.
     """
 
     def __init__(self, robot: RobotModel, frame: str, position_weight: float | np.ndarray = 1.0,
                  orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", gain: float = 1.0,
-                 lm_damping: float = 0.0, name: str | None = None) -> None:
+                 lm_damping: float = 0.0, name: str | None = None,
+                 max_position_error: float = MAX_POSITION_ERROR) -> None:
         name = name or f"FrameTask({frame})"
+        self.max_position_error = check_limit(max_position_error, f"{name}.max_position_error")
         self.frame = robot.hand_frame(frame) if frame in ("left", "right") else frame
         self.mode = mode
         self._rows = pose_rows(robot, name, mode, {"frame": self.frame})
@@ -228,6 +241,9 @@ class FrameTask(Task):
         p_world_target, R_world_target = self._target()
         R, p = self._pose(robot)
         return pose_error_and_jacobian(R, p, robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
+
+    def saturated_error(self, e: np.ndarray) -> np.ndarray:
+        return saturated_pose_error(e, self._rows, self.max_position_error)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         p_world_target, R_world_target = self.p_world_target, self.R_world_target

@@ -4,6 +4,9 @@ Error e = q[S] − q*[S] (k,) over the selected joints S (radians or metres), Ja
 constant. The default selection is every joint except the mobile base's planar pose (a posture on the base
 would drag the robot back to the origin of the world); pass ``joints`` to choose. Our joints are 1-DoF
 slides and hinges (nq = nv), so q − q* is the configuration difference (mink's q ⊖ q*). Weight 1/unit².
+
+A target beyond a joint's limits is taken at the limit (the nearest reachable posture), and the error of a
+selected unbounded joint enters the QP saturated at ``MAX_POSITION_ERROR`` per joint (``wbc.tasks.base``).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task, finite_array
+from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, finite_array
 
 
 class PostureTask(Task):
@@ -44,13 +47,18 @@ class PostureTask(Task):
         self._J.setflags(write=False)
         self._d_of: float | np.ndarray | None = None  # the weight and gain the cached diagonal was built for
         self._gain_d_of: float | None = None
+        self._q_min, self._q_max = robot.limits.q_min, robot.limits.q_max
+        bounded = np.isfinite(self._q_min) & np.isfinite(self._q_max)
+        self._unbounded = self.indices[~bounded[self.indices]]  # q indices (nv,)
+        self._unbounded_rows = np.flatnonzero(~bounded[self.indices])  # their rows of the error (k,)
         self.q_target = robot.q_home.copy()
         if target is not None:
             self.set_target(target)
 
     def set_target(self, q_target: np.ndarray) -> None:
-        """Reference configuration, shape (nq,) (only the selected entries matter)."""
-        self.q_target = finite_array(q_target, (self.nv,), f"{self.name}.target")
+        """Reference configuration, shape (nq,) (only the selected entries matter), clipped into the limits."""
+        target = finite_array(q_target, (self.nv,), f"{self.name}.target")
+        self.q_target = np.minimum(np.maximum(target, self._q_min), self._q_max)
 
     def set_target_from_configuration(self, robot: RobotModel) -> None:
         """Reference = the robot's current configuration."""
@@ -62,6 +70,13 @@ class PostureTask(Task):
     def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
         return self._J
 
+    def saturated_error(self, e: np.ndarray) -> np.ndarray:
+        """e (k,) with the entries of unbounded joints clipped to ±``MAX_POSITION_ERROR``."""
+        rows = self._unbounded_rows
+        if rows.size:
+            e[rows] = np.clip(e[rows], -MAX_POSITION_ERROR, MAX_POSITION_ERROR)
+        return e
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         # The diagonal term: d = W on S (0 elsewhere) and c = gain·W·e, taken as gain·d ∘ (q − q*) over all
         # joints (the unselected entries are 0·finite), built once per weight and gain.
@@ -72,6 +87,8 @@ class PostureTask(Task):
             d.setflags(write=False)
             self._d, self._gain_d, self._d_of, self._gain_d_of = d, gain_d, self.weight, self.gain
         c = np.subtract(robot.q, self.q_target)
+        if self._unbounded.size:  # ``saturated_error`` on c's selected entries (the others are multiplied by 0)
+            c[self._unbounded] = self.saturated_error(c[self.indices])[self._unbounded_rows]
         mu = self.lm_damping * float(np.dot(c, self._d * c)) if self.lm_damping > 0.0 else 0.0
         np.multiply(self._gain_d, c, out=c)
         return Objective.diagonal(self._d, c, mu)

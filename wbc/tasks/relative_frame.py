@@ -23,8 +23,15 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task
-from wbc.tasks.frame import PoseObjective, check_target, pose_error_and_jacobian, pose_rows, row_weights
+from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit
+from wbc.tasks.frame import (
+    PoseObjective,
+    check_target,
+    pose_error_and_jacobian,
+    pose_rows,
+    row_weights,
+    saturated_pose_error,
+)
 
 
 class RelativeFrameTask(Task):
@@ -35,13 +42,15 @@ class RelativeFrameTask(Task):
         frame, root: frame names (default the right and the left hand tip).
         position_weight, orientation_weight: 1/m², 1/rad², a number or 3 values (root axes).
         mode: 'pose', 'position' or 'orientation'.
+        max_position_error: m, the relative position error the QP term uses is saturated at it.
     """
 
     def __init__(self, robot: RobotModel, position_weight: float | np.ndarray = 1.0,
                  orientation_weight: float | np.ndarray = 1.0, mode: str = "pose", frame: str | None = None,
                  root: str | None = None, gain: float = 1.0, lm_damping: float = 0.0,
-                 name: str | None = None) -> None:
+                 name: str | None = None, max_position_error: float = MAX_POSITION_ERROR) -> None:
         name = name or "RelativeFrameTask"
+        self.max_position_error = check_limit(max_position_error, f"{name}.max_position_error")
         self.frame = frame or robot.hand_frame("right")
         self.root = root or robot.hand_frame("left")
         self.mode = mode
@@ -108,6 +117,9 @@ class RelativeFrameTask(Task):
         return pose_error_and_jacobian(T_left_right.rotation, T_left_right.translation,
                                        self.relative_jacobian(robot), R_left_target, self.p_left_target,
                                        self._rows)
+
+    def saturated_error(self, e: np.ndarray) -> np.ndarray:
+        return saturated_pose_error(e, self._rows, self.max_position_error)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         R_left_target = self.R_left_target
