@@ -386,3 +386,24 @@ def test_query_equals_mj_geom_distance_on_every_pair(robot):
         assert np.all(np.sum(query.active_normal[deep] * (e / exact[k, None])[deep], axis=1) > 0.99)
         penetrating += int((query.active_distance < 0).sum())
     assert penetrating > 0  # the walk exercised penetrating pairs too
+
+
+def test_pair_distances_equal_the_query_and_leave_the_robot_alone(robot):
+    """``pair_distances`` (the stop check's exact distances ahead) equals the query pair by pair, +inf beyond
+    the cutoff, and does not move the robot model."""
+    scene = Scene(robot, EVERY_SHAPE)
+    rng = np.random.default_rng(3)
+    q = robot.q_home.copy()
+    for step in range(60):
+        q = np.clip(q + 0.05 * rng.standard_normal(q.size), robot.limits.q_min, robot.limits.q_max)
+        q[:3] = np.clip(q[:3], -0.3, 0.3)
+        query = scene.query(q)
+        ahead = q + 0.02 * rng.standard_normal(q.size)
+        expected = scene.query(ahead).distance
+        robot.update(q)
+        got = scene.pair_distances(ahead)
+        np.testing.assert_array_equal(robot.q, q)
+        assert np.array_equal(np.isinf(got), np.isinf(expected)), step
+        finite = np.isfinite(expected)
+        np.testing.assert_allclose(got[finite], expected[finite], atol=1e-12)
+        assert query.active.size > 0

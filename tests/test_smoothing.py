@@ -83,3 +83,52 @@ def test_surely_inside_bound_is_conservative():
 def test_bad_limits_are_rejected():
     with pytest.raises(ConfigError, match="jerk"):
         Smoother(DT, V, A, np.array([80.0, 0.0]))
+
+
+def test_stop_reach_bounds_the_stop_and_stop_path_ends_at_rest():
+    rng = np.random.default_rng(5)
+    sm = Smoother(DT, V, A, J)
+    for _ in range(50):
+        sm.reset(rng.uniform(0.5, 1, 2) * rng.choice([-1, 1], 2), rng.uniform(-V, V))  # away from 0
+        for _ in range(int(rng.integers(1, 10))):  # some acceleration too
+            sm.follow(rng.uniform(-V, V))
+        low, high = sm.stop_extrema()
+        reach = sm.stop_reach()
+        assert np.all(sm.position - reach <= low) and np.all(high <= sm.position + reach)
+        path = sm.stop_path()
+        np.testing.assert_allclose(path[0], sm.position, atol=1e-12)  # from the current position
+        dense = sm.stop_path(400)  # the extrema are the stop's own (ruckig 0.19 reported 0 as one, pitfalls.md)
+        np.testing.assert_allclose(low, dense.min(axis=0), atol=1e-6)
+        np.testing.assert_allclose(high, dense.max(axis=0), atol=1e-6)
+        assert np.all(path >= low - 1e-12) and np.all(path <= high + 1e-12)
+        end = path[-1]
+        for _ in range(200):
+            sm.brake()
+        np.testing.assert_allclose(sm.position, end, atol=1e-9)  # to where braking stops
+
+
+def test_guard_brakes_the_named_dofs_then_everything():
+    """A guard that objects to DoF 0 makes it brake from its previous state; one that objects to any state makes
+    the whole step the stop from the previous state."""
+    sm = Smoother(DT, V, A, J)
+    sm.reset(np.zeros(2), np.array([1.0, 0.5]))
+    before = sm.position, sm.velocity, sm.acceleration
+    braking = Smoother(DT, V, A, J)
+    braking.reset(np.zeros(2), np.array([1.0, 0.5]))
+    braking.brake()
+    calls = []
+
+    def first(smoother, start):
+        calls.append(start.copy())
+        return np.array([True, False]) if len(calls) == 1 else None
+
+    stopped = sm.follow(np.array([2.0, 1.0]), guard=first)
+    assert stopped.tolist() == [True, False] and len(calls) == 2
+    np.testing.assert_array_equal(calls[0], before[0])
+    assert sm.velocity[0] == pytest.approx(braking.velocity[0]) and sm.velocity[1] > 0.5  # DoF 1 still speeds up
+
+    sm.reset(*before[:2])
+    stopped = sm.follow(np.array([2.0, 1.0]), guard=lambda smoother, start: np.array([True, False]))
+    assert stopped.all()
+    np.testing.assert_allclose(sm.position, braking.position, atol=1e-15)
+    np.testing.assert_allclose(sm.velocity, braking.velocity, atol=1e-15)

@@ -83,6 +83,7 @@ class Smoother:
         stop.target_velocity = np.zeros(self.n)
         stop.target_acceleration = np.zeros(self.n)
         self._stop_trajectory = Trajectory(self.n)
+        self._origin = [0.0] * self.n
         self._offline = Ruckig(self.n)
         # Constants of the stopping-excursion bound of ``_surely_inside``.
         self._inv_2j = 0.5 / self.j_max
@@ -192,11 +193,14 @@ class Smoother:
         self._plan_stop()
         trajectory = self._stop_trajectory
         times = np.linspace(0.0, trajectory.duration, samples + 1)
-        return np.array([trajectory.at_time(float(t))[0] for t in times], dtype=float)
+        return self.position + np.array([trajectory.at_time(float(t))[0] for t in times], dtype=float)
 
     def _plan_stop(self) -> None:
+        """The time-optimal stop from the current state, planned from position 0: ruckig 0.19's position
+        extrema of a velocity-interface trajectory take in position 0 as if it were visited (measured: a stop
+        from 0.6 moving up reported a minimum of 0), which a displacement starting at 0 visits anyway."""
         stop = self._stop
-        stop.current_position, stop.current_velocity = self.position.tolist(), self.velocity.tolist()
+        stop.current_position, stop.current_velocity = self._origin, self.velocity.tolist()
         stop.current_acceleration = self.acceleration.tolist()
         self._offline.calculate(stop, self._stop_trajectory)
 
@@ -205,7 +209,8 @@ class Smoother:
         self._plan_stop()
         extrema, n = self._stop_trajectory.position_extrema, self.n
         # fromiter over attrgetter: ~20% cheaper than arrays of list comprehensions
-        return np.fromiter(map(_MIN, extrema), float, n), np.fromiter(map(_MAX, extrema), float, n)
+        return (self.position + np.fromiter(map(_MIN, extrema), float, n),
+                self.position + np.fromiter(map(_MAX, extrema), float, n))
 
     def track(self, target_position: np.ndarray, target_velocity: np.ndarray) -> None:
         """One step toward the state (``target_position``, ``target_velocity``), both (n,)."""
