@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from wbc.obstacles import Obstacle, Scene
 from wbc.robot import RobotModel
 
 # Property tests draw the same examples on every run and machine (no example database, derandomised):
@@ -19,6 +20,15 @@ settings.load_profile("wbc")
 @pytest.fixture(scope="session")
 def robot() -> RobotModel:
     return RobotModel("humanoid15")
+
+
+@pytest.fixture(scope="session")
+def table_scene(robot) -> Scene:
+    """A table 15 cm below and ahead of the left hand at home (the controller tests' obstacle)."""
+    robot.update(robot.q_home)
+    p = robot.position(robot.hand_frame("left"))
+    table = Obstacle("table", "box", np.array([p[0] + 0.15, 0.0, p[2] - 0.15]), np.array([0.25, 0.5, 0.02]))
+    return Scene(robot, [table])
 
 
 def random_q(robot: RobotModel, rng: np.random.Generator, margin: float = 0.05) -> np.ndarray:

@@ -12,7 +12,7 @@ from tests.conftest import random_q
 from wbc.base_kinematics import lateral_row, wheel_speeds
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import ConfigError
-from wbc.obstacles import Obstacle, Scene
+from wbc.obstacles import Scene
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
@@ -47,14 +47,6 @@ def hand_tasks(robot: RobotModel, gain: float = 0.05):
     left.set_target_from_configuration(robot)
     right.set_target_from_configuration(robot)
     return left, right, posture
-
-
-@pytest.fixture(scope="module")
-def table_scene(robot):
-    robot.update(robot.q_home)
-    p = robot.position(robot.hand_frame("left"))
-    table = Obstacle("table", "box", np.array([p[0] + 0.15, 0.0, p[2] - 0.15]), np.array([0.25, 0.5, 0.02]))
-    return Scene(robot, [table])
 
 
 def check_invariants(robot: RobotModel, q0: np.ndarray, commands: list, scene=None, d_stop=None) -> None:
@@ -316,3 +308,23 @@ def test_every_solver_drives_the_same_motion(robot, solver):
         runs.append(rollout(ctl, q0, 30))
     # Per-tick differences (< 1e-6, tests/test_qp.py) compound through the closed loop.
     np.testing.assert_allclose(runs[0][-1].q, runs[1][-1].q, atol=1e-4)
+
+
+def test_a_failing_diagnostic_never_brakes(robot):
+    """Diagnostics run after the command is made: one that raises is reported, the command stands."""
+    q0 = robot.q_home.copy()
+    robot.update(q0)
+    left, right, posture = hand_tasks(robot)
+    left.set_target(robot.position(left.frame) + np.array([0.05, 0.0, 0.0]))
+
+    class Broken(PostureTask):
+        def compute_error(self, robot):
+            raise RuntimeError("diagnostic failure")
+
+    broken = Broken(robot, weight=1e-2, gain=0.05)
+    ctl = Controller(robot, [left, right, broken], standard_constraints(robot), config=ControllerConfig(
+        dt=DT, diagnostics_every=1))
+    commands = rollout(ctl, q0, 20)
+    assert all(not c.braking for c in commands) and ctl.failures == 0
+    assert "diagnostic failure" in commands[0].diagnostics["diagnostics_error"]
+    check_invariants(robot, q0, commands)

@@ -343,14 +343,18 @@ class Controller:
             self.robot.update_checked(q)  # q was validated just above
             result = self._solve(diagnostics)
             command = self._command(q, result.x, state.t, braking=False)
-            every = self.config.diagnostics_every
-            if every and (self.ticks - 1) % every == 0:
-                self._diagnose(diagnostics, q, result.x)
         except Exception as exc:  # a tick must always return a command: brake and report
             self.failures += 1
             diagnostics["flags"].append("braking")
             diagnostics["error"] = f"{type(exc).__name__}: {exc}"
             command = self._brake(q, state)
+        else:
+            every = self.config.diagnostics_every
+            if every and (self.ticks - 1) % every == 0:
+                try:
+                    self._diagnose(diagnostics, q, result.x)
+                except Exception as exc:  # the command stands: diagnostics never brake the robot
+                    diagnostics["diagnostics_error"] = f"{type(exc).__name__}: {exc}"
         # A dict literal: ~0.2 us cheaper than update() with keywords.
         diagnostics |= {"ok": not command.braking, "ticks": self.ticks, "failures": self.failures,
                         "relaxed": self.relaxed, "held": self.held, "floored": self.floored, "guarded": self.guarded,
@@ -504,7 +508,8 @@ class Controller:
         names of the binding bounds and rows, conventional and extended manipulability of both hands (method.md
         2, 6), the similarity index and anisotropy of every task with a ``direction`` and a ``side`` (method.md 7)."""
         robot = self.robot
-        out["task_errors"] = {t.name: float(np.linalg.norm(t.compute_error(robot))) for t in self.tasks}
+        # math.hypot scales its arguments: the norm of a 1e300 m error does not overflow
+        out["task_errors"] = {t.name: math.hypot(*t.compute_error(robot).tolist()) for t in self.tasks}
         out["active_constraints"] = self.qp.active(step, robot.joint_names)
         lim = robot.limits
         scene_rows = self._obstacle_distances()
