@@ -549,8 +549,9 @@ class Runner:
                 stage = [f for f in flags if f.startswith("relaxed_")][-1:] or ["?"]
                 stage = stage[0] + ("+braking" if command.braking else "")
                 out.stages[stage] = out.stages.get(stage, 0) + 1
-                kinds = sorted({_row_kind(label) for label in command.diagnostics.get("soft_rows", {})}) or ["none"]
-                key = "+".join(kinds)
+                # 'relaxed_rows: no slack' is a first solve that failed on a problem the soft one solves exactly
+                kinds = sorted({_row_kind(label) for label in command.diagnostics.get("soft_rows", {})})
+                key = f"{stage}: " + ("+".join(kinds) or "no slack")
                 out.soft_rows[key] = out.soft_rows.get(key, 0) + 1
             qc, dqc, wheels = command.q, command.dq, np.asarray(command.wheel_speeds)
             if not (np.all(np.isfinite(qc)) and np.all(np.isfinite(dqc)) and np.all(np.isfinite(wheels))):
