@@ -314,7 +314,7 @@ def test_a_failing_diagnostic_never_brakes(robot):
     """Diagnostics run after the command is made: one that raises is reported, the command stands."""
     q0 = robot.q_home.copy()
     robot.update(q0)
-    left, right, posture = hand_tasks(robot)
+    left, right, _ = hand_tasks(robot)
     left.set_target(robot.position(left.frame) + np.array([0.05, 0.0, 0.0]))
 
     class Broken(PostureTask):
