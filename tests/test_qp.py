@@ -11,7 +11,7 @@ from tests.tasks.helpers import every_task, set_targets
 from wbc.constraints import JointLimitConstraint
 from wbc.constraints.base import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
-from wbc.qp import INF, QP, SOLVERS, make_backend, merge_bounds
+from wbc.qp import FLOOR_ROOM, INF, QP, SOLVERS, make_backend, merge_bounds
 from wbc.tasks.base import Objective, Task
 
 NV = 18
@@ -163,12 +163,13 @@ def test_infeasible_problem_is_reported_not_raised_and_hold_is_feasible(solver):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_a_row_never_asks_more_than_the_box_delivers(solver):
-    """x0 + x1 <= -0.5 is out of reach of the box [-0.1, 0.1]²: the row is floored at -0.2, the box's best."""
+    """x0 + x1 <= -0.5 is out of reach of the box [-0.1, 0.1]²: the row is floored at -0.2, the box's best (plus
+    the room that keeps the feasible set from a single point)."""
     qp = QP(2, solver)
     rows = Rows(np.array([[1.0, 1.0]]), np.array([-0.5]), ("brake",))
     qp.build(None, [Target(np.array([0.05, 0.0]))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01)
     result = qp.solve()
-    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.2, abs=1e-15)
+    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.2 + FLOOR_ROOM, abs=1e-15)
     assert result.ok
     np.testing.assert_allclose(result.x, [-0.1, -0.1], atol=1e-6)
     qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1),
@@ -339,3 +340,20 @@ def test_build_sums_the_factored_terms_as_the_dense_ones(robot, gain_cap, weight
         assert np.array_equal(factored.H, factored.H.T)
         np.testing.assert_array_equal(factored.metric, dense.metric)
     assert weighting == bool((factored.metric > 1.0).any())
+
+
+@pytest.mark.parametrize("solver", ["osqp", "proxqp"])
+def test_a_failed_iterative_solve_is_retried_exactly(solver, monkeypatch):
+    """An OSQP or ProxQP failure (time limit, iteration cap, a false infeasibility) on a problem with a solution
+    is solved by daqp on the same data; an infeasible problem still fails."""
+    qp = QP(3, solver)
+    box = Box(np.full(3, -0.1), np.full(3, 0.1), Rows(np.array([[1.0, 1.0, 0.0]]), np.array([0.05])))
+    qp.build(None, [Target(np.array([0.08, 0.08, 0.0]))], [box], 0.01)
+    reference = qp.solve()
+    monkeypatch.setattr(qp._backend, "solve", lambda *args: (None, f"{solver} made to fail"))
+    retried = qp.solve()
+    assert retried.ok and qp.fallbacks == 1 and "daqp fallback" in retried.status
+    np.testing.assert_allclose(retried.x, reference.x, atol=1e-6)
+    conflict = Rows(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), np.array([-0.05, -0.05]))
+    qp.build(None, [Target(np.zeros(3))], [Box(np.full(3, -0.1), np.full(3, 0.1), conflict)], 0.01)
+    assert not qp.solve().ok and qp.fallbacks == 2

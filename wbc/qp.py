@@ -15,6 +15,10 @@ Solvers (``SOLVERS``), each through its own API with a reused workspace and prea
   tolerance 1e-3 misses the step by its own size (pitfalls.md, pink#163), so eps_abs = 1e-9, eps_rel = 0,
   polishing on.
 - ``proxqp``: proxsuite dense ProxQP with box constraints, eps_abs = 1e-9.
+A failed OSQP or ProxQP solve is retried with daqp on the same data (``QP.solve``): measured on the fuzz
+tool's episodes, OSQP ran into its time limit on ~20 % of solves and ProxQP called ~9 % of feasible problems
+infeasible (its padded rows; ~3 % even when the preconditioner is updated), which alone would make the
+controller relax and brake where the problem has a solution.
 Every solution is checked: the box is enforced exactly by clipping and any row violated by more than
 ``tolerance`` (1e-6) makes the solve a failure, so a hard constraint is never broken by more than that.
 
@@ -55,9 +59,12 @@ RELAX_LEVELS = ("acceleration", "hold")  # ``QP.build``'s fallbacks, in the orde
 # caps bound them (measured: ProxQP ~5 us an inner iteration here, daqp a few us an active-set change).
 DAQP_ITERATIONS = 1000
 OSQP_ITERATIONS = 4000
-PROXQP_ITERATIONS = 200
-PROXQP_INNER_ITERATIONS = 50
+PROXQP_ITERATIONS = 100
+PROXQP_INNER_ITERATIONS = 20
 TIME_LIMIT = 5e-3
+# A floored row keeps this much room (units of Δq) beyond the box's vertex: a feasible set of zero width is exact
+# for daqp but read as infeasible by the iterative solvers (ProxQP, measured: 1448 of 9254 solves in fuzz episodes).
+FLOOR_ROOM = 1e-7
 # ±INF as 0-d arrays: a ufunc converts a Python float operand on every call (~0.2 us at this size)
 _INF, _NEG_INF = np.array(INF), np.array(-INF)
 
@@ -189,7 +196,7 @@ class _Proxqp(_Backend):
         self._l[m:], self._u[m:] = -INF, INF
         args = dict(H=H, g=c, A=None, b=None, C=self._C, l=self._l, u=self._u, l_box=bl[:n], u_box=bu[:n])
         if self._initialised:
-            self._qp.update(**args)
+            self._qp.update(**args, update_preconditioner=True)
         else:
             self._qp.init(**args)
             self._initialised = True
@@ -257,11 +264,13 @@ def _diagonal_view(H: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def _hooks(cls: type) -> tuple[bool, bool, bool, bool]:
-    """Which of compute_metric, compute_bounds, compute_qp_inequalities, compute_qp_equalities the
-    constraint class overrides: the base class's return None, so the others are never called."""
+def _hooks(cls: type) -> tuple[bool, bool, bool, bool, bool]:
+    """Which of compute_metric, compute_bounds, compute_qp_inequalities, compute_qp_equalities and
+    compute_qp_objective the constraint class overrides: the base class's return None, so the others are
+    never called."""
     return tuple(getattr(cls, name) is not getattr(Constraint, name) for name in
-                 ("compute_metric", "compute_bounds", "compute_qp_inequalities", "compute_qp_equalities"))
+                 ("compute_metric", "compute_bounds", "compute_qp_inequalities", "compute_qp_equalities",
+                  "compute_qp_objective"))
 
 
 class QP:
@@ -289,6 +298,8 @@ class QP:
         if not (np.isfinite(time_limit) and time_limit > 0):
             raise ConfigError(f"time_limit = {time_limit!r}: expected a positive duration in seconds")
         self._backend = make_backend(solver, nv, time_limit)
+        self._exact = None if solver == "daqp" else make_backend("daqp", nv)  # ``solve``'s fallback
+        self.fallbacks = 0
         self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
         if gain_cap is not None and not (np.isfinite(gain_cap) and 0 < gain_cap):
             raise ConfigError(f"gain_cap = {gain_cap!r}: expected a positive number or None")
@@ -405,9 +416,16 @@ class QP:
         m = 0  # rows stacked from the least-squares terms
         mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
         others: list[tuple[Objective, float | None]] = []  # the other terms, added after the product
-        for task in tasks:
-            term = task.compute_qp_objective(robot)
-            scale = cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else None
+        # (term, scale of its linear part): the tasks' terms, then the constraints' recovery terms
+        terms = [(task.compute_qp_objective(robot),
+                  cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else None)
+                 for task in tasks]
+        for con in constraints:
+            if _hooks(type(con))[4]:
+                recovery = con.compute_qp_objective(robot, dt)
+                if recovery is not None:
+                    terms.append((recovery, None))
+        for term, scale in terms:
             mu += term.mu
             if term.A is None:
                 others.append((term, scale))
@@ -446,7 +464,7 @@ class QP:
         ineq: list[Rows] = []
         eq: list[Rows] = []
         for con in constraints:
-            metric_hook, bounds_hook, ineq_hook, eq_hook = _hooks(type(con))
+            metric_hook, bounds_hook, ineq_hook, eq_hook, _ = _hooks(type(con))
             if metric_hook:
                 w = con.compute_metric(robot, dt)
                 if w is not None:
@@ -494,7 +512,7 @@ class QP:
     def _floor_rows(self, hold: bool) -> None:
         """Raise each inequality bound h_i to min over the box of G_i Δq, the most the box can do along the row
         (a row asking more is infeasible alone; the hardest braking the box allows is the best step there);
-        with ``hold`` also to 0. Counts the raised rows in ``floored``."""
+        with ``hold`` also to 0; plus ``FLOOR_ROOM``. Counts the raised rows in ``floored``."""
         m_in = self.m_in
         if not m_in:
             self.floored = 0
@@ -503,6 +521,7 @@ class QP:
         reach = np.minimum(G * self._lb_solver, G * self._ub_solver).sum(axis=1)
         if hold:
             np.maximum(reach, 0.0, out=reach)
+        reach += FLOOR_ROOM
         raised = reach > h
         self.floored = int(np.count_nonzero(raised))
         if self.floored:
@@ -538,14 +557,26 @@ class QP:
             self._set_row_count(m_in, m - m_in)
 
     def solve(self) -> QPResult:
-        """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead)."""
+        """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead). When an
+        iterative solver (OSQP, ProxQP) fails, daqp solves the same data before the failure is reported: their
+        failures are mostly not the problem's (module docstring), and only a problem with no solution may make
+        the controller relax. ``fallbacks`` counts those solves."""
         start = time.perf_counter()
         if not self._finite_data():
             return QPResult(np.zeros(self.nv), False, "non-finite QP data", float("inf"), time.perf_counter() - start)
+        result = self._solve_with(self._backend, self.solver, start)
+        if result.ok or self._exact is None:
+            return result
+        self.fallbacks += 1
+        exact = self._solve_with(self._exact, "daqp", start)
+        exact.status = f"{result.status}; daqp fallback: {exact.status}"
+        return exact
+
+    def _solve_with(self, backend: _Backend, name: str, start: float) -> QPResult:
         try:
-            x, status = self._backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
+            x, status = backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
-            x, status = None, f"{self.solver} raised {type(exc).__name__}: {exc}"
+            x, status = None, f"{name} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
         # a sum is finite iff every entry is (x is a step, far from overflowing): one dot product, no mask
         if x is None or x.shape != self._ones.shape or not math.isfinite(np.dot(self._ones, x)):

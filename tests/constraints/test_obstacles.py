@@ -85,7 +85,7 @@ def test_a_resting_joint_keeps_its_obstacle_weight_through_round_off_steps(robot
 
 def docstring_rows(con: ObstacleConstraint, dist: np.ndarray, jac: np.ndarray, dt: float):
     """The module docstring's damper and brake cap written out directly (h = min(brake, damper) inside d_i,
-    the brake outside): the kept rows' mask and their h."""
+    the brake outside; 0 below d_stop): the kept rows' mask and their h."""
     lim = con.scene.robot.limits
     d_stop, gap_i = con.d_s + con.lag_margin, con.d_i - con.d_s - con.lag_margin
     speed = np.abs(jac)
@@ -96,7 +96,7 @@ def docstring_rows(con: ObstacleConstraint, dist: np.ndarray, jac: np.ndarray, d
     B = 1 + a_b / (2 * con.jerk * dt**3)
     brake = 2 * gap / (B + np.sqrt(B**2 + 2 * gap / a_b))  # u²/(2a_b) + B·u = gap
     inside = dist < con.d_i
-    h = np.where(inside, np.minimum(brake, xi * (dist - d_stop) / gap_i), brake)
+    h = np.where(inside, np.minimum(brake, xi * np.maximum(dist - d_stop, 0.0) / gap_i), brake)  # no approach
     keep = (h < speed @ (lim.velocity * dt)) & (inside | (h < con.max_approach_speed * dt))
     return keep, h
 
@@ -133,3 +133,37 @@ def test_bad_distances_name_the_field(scene):
         ObstacleConstraint(scene, influence_distance=10.0)
     with pytest.raises(ConfigError, match="gain"):
         ObstacleConstraint(scene, gain=0.0)
+
+
+def test_pairs_inside_the_stop_distance_get_a_recovery_cost_not_a_row(robot):
+    """Below d_s a pair's row asks for no approach (h = 0) and its recovery is the cost of the module docstring:
+    minimised alone, the cost moves the pair apart at the damper's rate."""
+    scene = Scene(robot, load_obstacles(TABLE))
+    con = ObstacleConstraint(scene)
+    rng = np.random.default_rng(9)
+    seen = 0
+    for _ in range(400):
+        q = np.clip(robot.q_home + 0.4 * rng.standard_normal(robot.nv), robot.limits.q_min, robot.limits.q_max)
+        q[:3] = 0.0
+        robot.update(q)
+        query = scene.query(q)
+        inside = query.active_distance < con.d_s
+        term = con.compute_qp_objective(robot, DT)
+        if not inside.any():
+            assert term is None
+            continue
+        seen += 1
+        rows = con.compute_qp_inequalities(robot, DT)
+        labels = [f"{a}|{b}" for a, b in (scene.pairs[k] for k in query.active[inside])]
+        for label in labels:
+            if rows is not None and label in rows.labels:
+                assert rows.vector[rows.labels.index(label)] == 0.0
+        jac = query.active_jacobian[inside]
+        gap_i = con.d_i - con.d_s - con.lag_margin
+        a = np.minimum(np.abs(jac) @ (con.capacity_share * robot.limits.acceleration), con.deceleration) * DT**2
+        rate = np.sqrt(np.maximum(a, 1e-12) * gap_i) / gap_i
+        np.testing.assert_allclose(term.A, 1e3 * jac, rtol=1e-12)
+        np.testing.assert_allclose(term.r, -1e3 * (con.d_s - query.active_distance[inside]) * rate, rtol=1e-12)
+        step = np.linalg.lstsq(term.A, -term.r, rcond=None)[0]
+        assert np.all(jac @ step > 0)  # every pair inside separates
+    assert seen > 5

@@ -7,7 +7,9 @@ contribute any of:
 - ``compute_qp_inequalities``: rows G Δq ≤ h, G (m, nv), h (m,);
 - ``compute_qp_equalities``: rows A Δq = b, A (p, nv), b (p,);
 - ``compute_metric``: per-joint weights w (nv,) ≥ 1 of the regulariser ‖Δq‖²_W (the weighted least-norm
-  metric of method.md 3 and 5: motion toward a limit or an obstacle costs more before any bound binds).
+  metric of method.md 3 and 5: motion toward a limit or an obstacle costs more before any bound binds);
+- ``compute_qp_objective``: a cost term (``wbc.tasks.base.Objective``) for recovering from a limit already
+  crossed: a demand to move that must never make the hard set infeasible, so it is a cost, not a row.
 Each returns None when it has nothing to add this tick. The arrays returned may be the constraint's own
 buffers, rewritten by its next call (the QP copies them when it assembles).
 """
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wbc.robot import RobotModel
+from wbc.tasks.base import Objective
 
 # The motion-based metric weights (method.md 3, 5) drop to 1 when a joint's last step moved it away from the
 # limit or obstacle; a step × gradient product within this of zero (rad² for a joint limit, dimensionless
@@ -68,6 +71,9 @@ class Constraint:
         return None
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
+        return None
+
+    def compute_qp_objective(self, robot: RobotModel, dt: float) -> Objective | None:
         return None
 
     def observe(self, step: np.ndarray) -> None:

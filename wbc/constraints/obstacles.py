@@ -8,8 +8,7 @@ consistent displacement form of method.md 10) asks
 
 with ∂d/∂q (1, nv) the scene's distance Jacobian, d_s the stop distance (m) and ξ the largest approach
 speed at d = d_i (m/s). The approach speed falls linearly to zero at d_s, so d ≥ d_s holds (a margin in
-metres, unlike mink's ``gain·(d − d_min)/dt`` row that mixes units). Below d_s the row asks for separation
-at the same rate.
+metres, unlike mink's ``gain·(d − d_min)/dt`` row that mixes units).
 
 The jerk-limited command lags the QP, so the allowed approach is also capped by a brakeable speed: the
 approach left after the step must stop within d − d_stop at deceleration a_b reached at jerk ``jerk`` (m/s³),
@@ -17,6 +16,13 @@ the same bound as the joint limits' (``JointLimitConstraint``). Without it a han
 a stop the smoother cannot deliver, and the command overshoots d_s. The QP aims at d_stop = d_s + ``lag_margin``:
 measured on the cup-pick table with 2 m/s hand targets, the jerk-limited command dips up to ~1 cm below the
 QP's own stop distance, so the margin keeps the command itself at d_s.
+
+Below d_stop the rows ask for no approach (h = 0), never for separation: separation rows were what made the
+hard set infeasible (a hand near both the torso and the neck, an upper arm and a forearm both near the torso,
+each asked to back away in another direction: ~70 % of the infeasible QPs of the fuzz tool's episodes), while
+"no closer" rows all accept Δq = 0. Below d_s the recovery is a cost instead (``compute_qp_objective``):
+‖√W_r ((∂d/∂q) Δq − s)‖², with s = (d_s − d)·√(w/(d_i − d_stop)) the damper's rate at that depth and W_r =
+``RECOVERY_WEIGHT``, far above any task's, so the pair separates as fast as the rows and boxes allow.
 
 Each row counts on the deceleration a = min(``deceleration``, ``capacity_share``·Σ|∂d/∂q_i|·a_max,i) (m/s²):
 what the acceleration box can change ḋ by, shared with the tasks, the other rows and the smoother's lag. A
@@ -56,7 +62,11 @@ from wbc.errors import ConfigError
 from wbc.fields import number
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel
+from wbc.tasks.base import Objective
 
+# The weight of the recovery cost of a pair closer than d_s (1/m²): hand tasks weigh 1e2-1e3 with residuals of
+# ~1e-2 m a tick, a recovery step is ~1e-4 m, so 1e6 makes recovery dominate whatever the tasks ask.
+RECOVERY_WEIGHT = 1e6
 # A pair already inside d_s must come no closer, up to round-off: the stop from rest has a zero excursion only
 # to ~1e-17, which must not read as an approach (m).
 STOP_TOLERANCE = 1e-9
@@ -185,7 +195,7 @@ class ObstacleConstraint(Constraint):
         g = dist - self._d_stop
         damper = w * self._inv_gap
         np.sqrt(damper, out=damper)
-        damper *= g
+        damper *= np.maximum(g, self._zero)  # no approach below d_stop (module docstring)
         # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
         # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick², positive root gap/(B/2 + √((B/2)² +
         # gap/(2a_b))) with B/2 = 2a_b/(8 j dt³) + ½ (0 for gap ≤ 0).
@@ -216,6 +226,19 @@ class ObstacleConstraint(Constraint):
         np.negative(rows, out=rows)
         labels = self._labels
         return Rows(rows, h.take(keep), tuple([labels[i] for i in active.take(keep).tolist()]))
+
+    def compute_qp_objective(self, robot: RobotModel, dt: float) -> Objective | None:
+        """The recovery cost of the pairs closer than d_s (module docstring), or None if there are none."""
+        _, dist, jac = self._pairs(robot)
+        inside = dist < self.d_s
+        if not inside.any():
+            return None
+        if dt != self._dt:
+            self._set_dt(dt)
+        rate = np.sqrt(np.minimum(np.maximum(np.abs(jac[inside]).dot(self._a_v_dt[:, 0]), 1e-12), self._w_cap)
+                       * self._inv_gap)
+        root_w = math.sqrt(RECOVERY_WEIGHT)
+        return Objective.least_squares(root_w * jac[inside], -root_w * (self.d_s - dist[inside]) * rate)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
