@@ -59,8 +59,8 @@ RELAX_LEVELS = ("acceleration", "hold")  # ``QP.build``'s fallbacks, in the orde
 # caps bound them (measured: ProxQP ~5 us an inner iteration here, daqp a few us an active-set change).
 DAQP_ITERATIONS = 1000
 OSQP_ITERATIONS = 4000
-PROXQP_ITERATIONS = 100
-PROXQP_INNER_ITERATIONS = 20
+PROXQP_ITERATIONS = 60
+PROXQP_INNER_ITERATIONS = 10
 TIME_LIMIT = 5e-3
 # A floored row keeps this much room (units of Δq) beyond the box's vertex: a feasible set of zero width is exact
 # for daqp but read as infeasible by the iterative solvers (ProxQP, measured: 1448 of 9254 solves in fuzz episodes).
