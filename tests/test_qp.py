@@ -210,13 +210,13 @@ def test_row_bounds_follow_the_row_counts_across_builds():
     qp, con = QP(2), RowsOnly()
     rng = np.random.default_rng(10)
     for m_in, m_eq in ((3, 1), (3, 1), (5, 0), (2, 2), (4, 0), (1, 0), (4, 1), (20, 3), (20, 3), (4, 0)):
-        con.ineq = Rows(rng.standard_normal((m_in, 2)), np.ones(m_in))
+        con.ineq = Rows(rng.standard_normal((m_in, 2)), np.full(m_in, 1e6))  # out of the floor's reach
         con.eq = Rows(rng.standard_normal((m_eq, 2)), rng.standard_normal(m_eq)) if m_eq else None
         box = Box(np.array([-5.0, -np.inf]), np.array([5.0, np.inf]))  # the second variable unbounded
         qp.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
         np.testing.assert_array_equal(qp._lo[:m_in], -INF)
         np.testing.assert_array_equal(qp._lo[m_in:m_in + m_eq], qp.b)
-        np.testing.assert_array_equal(qp.h, np.ones(m_in))
+        np.testing.assert_array_equal(qp.h, np.full(m_in, 1e6))
         fresh = QP(2)
         fresh.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
         result, expected = qp.solve(), fresh.solve()
@@ -357,3 +357,56 @@ def test_a_failed_iterative_solve_is_retried_exactly(solver, monkeypatch):
     conflict = Rows(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), np.array([-0.05, -0.05]))
     qp.build(None, [Target(np.zeros(3))], [Box(np.full(3, -0.1), np.full(3, 0.1), conflict)], 0.01)
     assert not qp.solve().ok and qp.fallbacks == 2
+
+
+class WithEquality(Constraint):
+    def __init__(self, lower, upper, ineq, eq):
+        super().__init__()
+        self.box, self.ineq, self.eq = Bounds(lower, upper), ineq, eq
+
+    def compute_bounds(self, robot, dt):
+        return self.box
+
+    def compute_qp_inequalities(self, robot, dt):
+        return self.ineq
+
+    def compute_qp_equalities(self, robot, dt):
+        return self.eq
+
+
+def test_rows_are_floored_at_what_the_box_and_an_equality_deliver():
+    """x0 + x1 <= -0.15 on the box [-0.1, 0.1]² with x0 - x1 = 0.1: the box alone reaches -0.2, the equality
+    confines x0 + x1 to [-0.1, 0.1], so the row is floored at -0.1 and the problem stays feasible."""
+    qp = QP(2)
+    con = WithEquality(np.full(2, -0.1), np.full(2, 0.1), Rows(np.array([[1.0, 1.0]]), np.array([-0.15])),
+                       Rows(np.array([[1.0, -1.0]]), np.array([0.1])))
+    qp.build(None, [Target(np.zeros(2))], [con], 0.01)
+    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.1 + FLOOR_ROOM, abs=1e-15)
+    result = qp.solve()
+    assert result.ok
+    np.testing.assert_allclose(result.x, [0.0, -0.1], atol=1e-6)
+
+
+def test_the_floor_with_an_equality_is_the_lp_minimum():
+    """The dual formula of ``_floor_rows`` against scipy's LP on random boxes, rows and one equality."""
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(200):
+        n, m = int(rng.integers(2, 7)), int(rng.integers(1, 6))
+        lower = -rng.uniform(0.01, 0.1, n)
+        upper = rng.uniform(0.01, 0.1, n)
+        G = rng.standard_normal((m, n)) * (rng.uniform(size=(m, n)) < 0.7)
+        a = rng.standard_normal(n) * (rng.uniform(size=n) < 0.6)
+        x0 = rng.uniform(lower, upper)
+        con = WithEquality(lower, upper, Rows(G, np.full(m, -10.0)), Rows(a[None, :], np.array([a @ x0])))
+        qp = QP(n)
+        qp.build(None, [Target(np.zeros(n))], [con], 0.01)
+        for i in range(m):
+            lp = linprog(G[i], A_eq=a[None, :], b_eq=[a @ x0], bounds=list(zip(lower, upper, strict=True)),
+                         method="highs")
+            assert lp.status == 0
+            assert qp.h[i] == pytest.approx(lp.fun + FLOOR_ROOM, abs=1e-9)
+            checked += 1
+    assert checked > 300

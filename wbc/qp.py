@@ -510,15 +510,32 @@ class QP:
         self._floor_rows(hold=relax == "hold")
 
     def _floor_rows(self, hold: bool) -> None:
-        """Raise each inequality bound h_i to min over the box of G_i Δq, the most the box can do along the row
-        (a row asking more is infeasible alone; the hardest braking the box allows is the best step there);
-        with ``hold`` also to 0; plus ``FLOOR_ROOM``. Counts the raised rows in ``floored``."""
+        """Raise each inequality bound h_i to min of G_i Δq over the box and each equality row, the most the
+        box can do along the row (a row asking more is infeasible alone; the hardest braking the box allows is
+        the best step there); with ``hold`` also to 0; plus ``FLOOR_ROOM``. Counts the raised rows in
+        ``floored``.
+
+        Over the box alone the minimum is Σ_j min(G_ij lb_j, G_ij ub_j). With an equality a·Δq = β it is the
+        LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a concave piecewise-linear
+        function whose maximum lies at a breakpoint λ = −G_ij/a_j (or λ = 0, the box alone): the base's lateral
+        row confines its x and y to the heading, which the box alone does not see (measured: ~40 % of the
+        infeasible QPs left, an approach row of the base column floored at a sideways step)."""
         m_in = self.m_in
         if not m_in:
             self.floored = 0
             return
         G, h = self._C[:m_in], self._up[:m_in]
-        reach = np.minimum(G * self._lb_solver, G * self._ub_solver).sum(axis=1)
+        lb, ub = self._lb_solver, self._ub_solver
+        reach = np.minimum(G * lb, G * ub).sum(axis=1)
+        for a, beta in zip(self.A, self.b, strict=True):  # each equality alone: a bound the joint LP meets
+            moves = a != 0.0
+            lowest, highest = np.minimum(a * lb, a * ub).sum(), np.maximum(a * lb, a * ub).sum()
+            if not moves.any() or not lowest <= beta <= highest:  # unmet by the box: the dual is unbounded
+                continue
+            lam = -G[:, moves] / a[moves]  # (m_in, k) breakpoints
+            coef = G[:, None, :] + lam[:, :, None] * a  # (m_in, k, nv)
+            dual = np.minimum(coef * lb, coef * ub).sum(axis=2) - lam * beta
+            np.maximum(reach, dual.max(axis=1), out=reach)
         if hold:
             np.maximum(reach, 0.0, out=reach)
         reach += FLOOR_ROOM

@@ -28,7 +28,7 @@ Each row counts on the deceleration a = min(``deceleration``, ``capacity_share``
 what the acceleration box can change ḋ by, shared with the tasks, the other rows and the smoother's lag. A
 pair moved by few joints or short levers (a hand and its own upper arm: ~0.4 m/s² from the whole box) cannot
 brake at ``deceleration``, and a cap assuming it let the approach outrun the rows (the QP infeasible for ~50
-ticks, the soft-rows fallback past d_s). The damper's ξ is capped at √(a·(d_i − d_stop)), so following it
+ticks, the former soft-rows fallback past d_s). The damper's ξ is capped at √(a·(d_i − d_stop)), so following it
 never asks more than a, and the brake uses a_b = ξ²/(2(d_i − d_stop)) ≤ a/2, so that the brakeable speed meets
 ξ at d_i: with the brake at a the cap fell by ~30 % where the damper takes over, a step that neither the box
 nor the jerk-limited command can follow, and a pair entering d_i at the brakeable speed left the QP
