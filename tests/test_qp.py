@@ -410,3 +410,11 @@ def test_the_floor_with_an_equality_is_the_lp_minimum():
             assert qp.h[i] == pytest.approx(lp.fun + FLOOR_ROOM, abs=1e-9)
             checked += 1
     assert checked > 300
+
+
+def test_an_exact_solve_goes_to_daqp_at_once(monkeypatch):
+    qp = QP(2, "osqp")
+    qp.build(None, [Target(np.array([0.05, 0.0]))], [Box(np.full(2, -0.1), np.full(2, 0.1))], 0.01)
+    monkeypatch.setattr(qp._backend, "solve", lambda *args: pytest.fail("the iterative solver was called"))
+    result = qp.solve(exact=True)
+    assert result.ok and result.status.startswith("daqp") and qp.fallbacks == 0

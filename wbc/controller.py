@@ -372,7 +372,7 @@ class Controller:
             for relax in RELAX_LEVELS:
                 diagnostics["flags"].append(f"relaxed_{relax}")
                 qp.build(self.robot, self.tasks, self.constraints, self.dt, relax=relax)
-                result = qp.solve()
+                result = qp.solve(exact=True)
                 solve_time += result.solve_time
                 if result.ok:
                     break

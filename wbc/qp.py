@@ -573,14 +573,17 @@ class QP:
         if m_in != self.m_in or m - m_in != self.m_eq:
             self._set_row_count(m_in, m - m_in)
 
-    def solve(self) -> QPResult:
+    def solve(self, exact: bool = False) -> QPResult:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead). When an
         iterative solver (OSQP, ProxQP) fails, daqp solves the same data before the failure is reported: their
         failures are mostly not the problem's (module docstring), and only a problem with no solution may make
-        the controller relax. ``fallbacks`` counts those solves."""
+        the controller relax. ``fallbacks`` counts those solves. ``exact``: daqp at once (the controller's
+        fallback levels, after a failure that daqp confirmed: an iterative solver would spend its whole cap)."""
         start = time.perf_counter()
         if not self._finite_data():
             return QPResult(np.zeros(self.nv), False, "non-finite QP data", float("inf"), time.perf_counter() - start)
+        if exact and self._exact is not None:
+            return self._solve_with(self._exact, "daqp", start)
         result = self._solve_with(self._backend, self.solver, start)
         if result.ok or self._exact is None:
             return result
