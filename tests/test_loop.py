@@ -389,3 +389,18 @@ def test_paced_loop_skips_the_periods_a_stall_overran(robot, tmp_path):
     assert result.stats.ticks + result.stats.skipped_ticks >= 15
     assert result.stats.ticks <= 15 - 4
     assert [tick["k"] for tick in read_log(tmp_path / "run.mcap").ticks] == list(range(result.stats.ticks))
+
+
+def test_brake_at_end_stops_the_wheels_and_holds(robot, tmp_path):
+    """With ``brake_at_end`` the end of ``duration`` brakes for ``brake_time`` (zero velocity, stopped wheels) and
+    the run still ends 'completed' with torque on."""
+    backend = MujocoBackend(robot)
+    result, log = run(backend, TrajectoryController(backend), tmp_path, duration=0.2, brake_at_end=True,
+                      brake_time=0.1)
+    assert result.reason == "completed" and not result.torque_disabled
+    braking = [tick for tick in log.ticks if tick["braking"]]
+    assert [tick["k"] for tick in braking] == list(range(100, result.stats.ticks))  # after 0.2 s of control
+    assert len(braking) >= 50  # 0.1 s of braking at 500 Hz
+    for tick in braking:
+        assert np.all(np.array(tick["command"]["wheel_speeds"]) == 0.0)
+        assert np.all(np.array(tick["command"]["dq"]) == 0.0)

@@ -25,7 +25,8 @@ Stopping on request: Ctrl-C (SIGINT) brakes the same way but leaves torque on, h
 Ctrl-C cuts torque at once. Python delivers signals to the main thread only, so SIGINT is handled only when
 ``run`` is called from the main thread; from any thread, ``Loop.stop()`` (or setting the ``stop`` event given
 to ``run_loop``) brakes like Ctrl-C, and ``Loop.stop(disable=True)`` then turns torque off. The end of
-``duration`` stops with the robot holding its last command.
+``duration`` leaves the robot on its last command, wheel speeds included, unless
+``WatchdogConfig.brake_at_end`` brakes it like Ctrl-C first (the run then ends 'completed', holding).
 """
 
 from __future__ import annotations
@@ -64,10 +65,13 @@ class WatchdogConfig:
     the (max_stale_ticks + 1)-th stale reading in a row; paced, a stale reading that took a timeout to fail
     uses up more than one period, so fewer stale readings trip it (time without a fresh state is what
     matters to a moving robot, not the number of attempts). brake_time: s of braking before torque off.
+    brake_at_end: brake for ``brake_time`` when ``duration`` is reached, then hold (torque stays on); off by
+    default so a run lasts exactly ``duration`` (on the servo bus the bus watchdog stops the wheels anyway).
     """
 
     max_stale_ticks: int = 5
     brake_time: float = 0.3
+    brake_at_end: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.max_stale_ticks, bool) or not isinstance(self.max_stale_ticks, int) \
@@ -329,7 +333,9 @@ class Loop:
                 wake = time.perf_counter() - start
                 t, jitter = scheduled, 0.0
             if not braking and cfg.duration is not None and scheduled >= cfg.duration - 1e-9:
-                break
+                if not wd.brake_at_end:
+                    break
+                start_braking(t, "completed", "")  # a moving robot is not left on its last command
             if self._sigints >= 2:
                 return emergency(t, "interrupted", "second Ctrl-C: torque cut", None)
 
