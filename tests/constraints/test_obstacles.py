@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
-from wbc.constraints.obstacles import ObstacleConstraint
+from wbc.constraints.obstacles import LEVER_LENGTH, ObstacleConstraint
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, Scene, load_obstacles
 
@@ -167,3 +167,17 @@ def test_pairs_inside_the_stop_distance_get_a_recovery_cost_not_a_row(robot):
         step = np.linalg.lstsq(term.A, -term.r, rcond=None)[0]
         assert np.all(jac @ step > 0)  # every pair inside separates
     assert seen > 5
+
+
+def test_the_cheap_stop_test_never_clears_a_stop_that_could_reach_past_the_cutoff(robot):
+    """A pair beyond the scene's cutoff is not in the query: the cheap test clears a stop only if no point can
+    move farther than the cutoff less d_s (``LEVER_LENGTH`` per unit of joint motion)."""
+    far = Obstacle("far_ball", "sphere", np.array([1.5, 0.0, 1.0]), np.array([0.05]))
+    con = ObstacleConstraint(Scene(robot, [far], self_collision=False), self_collision=False)
+    robot.update(robot.q_home)
+    assert con.distances(robot).active.size == 0
+    small = np.full(robot.nv, 1e-4)
+    assert con.surely_clear(robot, -small, small)
+    big = np.zeros(robot.nv)
+    big[3] = (con.scene.cutoff - con.d_s) / LEVER_LENGTH  # one hip joint, far enough to cross the cutoff
+    assert not con.surely_clear(robot, -big, big)

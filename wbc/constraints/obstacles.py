@@ -76,6 +76,9 @@ SAMPLING_MARGIN = 1e-3
 # The length (m) that scales the curvature allowance of ``surely_clear``: a point at 1 m from a joint's axis
 # moves off its tangent by ½·θ² m over θ rad. The exact check follows wherever the allowance does not clear.
 CURVATURE_LENGTH = 1.0
+# The farthest a robot point lies from any joint axis (m; 1 for the base's slides): a joint displacement δ moves
+# no point by more than this times |δ|, which bounds the approach of pairs beyond the cutoff (``surely_clear``).
+LEVER_LENGTH = 1.5
 
 
 def check_parameters(influence_distance: float, stop_distance: float, gain: float, deceleration: float,
@@ -289,13 +292,16 @@ class ObstacleConstraint(Constraint):
 
     def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
         """Whether every pair surely keeps its stop floor (``_stop_floor``) for any joint displacement in the box
-        [``low``, ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i), less the
-        curvature allowance ½·``CURVATURE_LENGTH``·(Σ_i max(|low_i|, |high_i|))², at or above it (the cheap
-        test before ``stop_check``)."""
+        [``low``, ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i),
+        less the curvature allowance ½·``CURVATURE_LENGTH``·E² with E = Σ_i max(|low_i|, |high_i|), at or above
+        it; and E·``LEVER_LENGTH`` within the scene's cutoff less d_s, so no pair beyond the cutoff (unseen
+        here) can come within d_s either (the cheap test before ``stop_check``)."""
+        excursion = float(np.maximum(np.abs(low), np.abs(high)).sum())
+        if excursion * LEVER_LENGTH >= self.scene.cutoff - self.d_s - SAMPLING_MARGIN:
+            return False
         _, dist, jac = self._pairs(robot)
         if dist.size == 0:
             return True
-        excursion = float(np.maximum(np.abs(low), np.abs(high)).sum())
         worst = dist + np.minimum(jac * low, jac * high).sum(axis=1)
         worst -= 0.5 * CURVATURE_LENGTH * excursion * excursion
         return bool(np.all(worst >= self._stop_floor(dist)))
