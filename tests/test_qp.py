@@ -11,7 +11,7 @@ from tests.tasks.helpers import every_task, set_targets
 from wbc.constraints import JointLimitConstraint
 from wbc.constraints.base import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
-from wbc.qp import FLOOR_ROOM, INF, QP, SOLVERS, make_backend, merge_bounds
+from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, INF, QP, SOLVERS, make_backend, merge_bounds
 from wbc.tasks.base import Objective, Task
 
 NV = 18
@@ -163,18 +163,21 @@ def test_infeasible_problem_is_reported_not_raised_and_hold_is_feasible(solver):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_a_row_never_asks_more_than_the_box_delivers(solver):
-    """x0 + x1 <= -0.5 is out of reach of the box [-0.1, 0.1]²: the row is floored at -0.2, the box's best (plus
-    the room that keeps the feasible set from a single point)."""
+    """x0 + x1 <= -0.5 is out of reach of the box [-0.1, 0.1]²: the row is floored at -0.2, the box's best, plus
+    FLOOR_SHARE of its range over the box (0.4) and the room that keeps the feasible set from a single point."""
     qp = QP(2, solver)
     rows = Rows(np.array([[1.0, 1.0]]), np.array([-0.5]), ("brake",))
     qp.build(None, [Target(np.array([0.05, 0.0]))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01)
     result = qp.solve()
-    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.2 + FLOOR_ROOM, abs=1e-15)
+    floor = -0.2 + FLOOR_SHARE * 0.4 + FLOOR_ROOM
+    assert qp.floored == 1 and qp.h[0] == pytest.approx(floor, abs=1e-15)
     assert result.ok
-    np.testing.assert_allclose(result.x, [-0.1, -0.1], atol=1e-6)
+    assert result.x.sum() == pytest.approx(floor, abs=1e-6)  # the row binds: braking as hard as it may
     qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1),
                                                Rows(np.array([[1.0, 1.0]]), np.array([-0.15])))], 0.01)
-    assert qp.floored == 0 and qp.h[0] == -0.15  # within reach: unchanged
+    assert qp.floored == 0 and qp.h[0] == -0.15  # within reach of the floor: unchanged
+    qp.build(None, [Target(np.zeros(2))], [Box(np.full(2, -0.1), np.full(2, 0.1), rows)], 0.01, relax="hold")
+    assert qp.h[0] == pytest.approx(FLOOR_ROOM, abs=1e-15)  # hold: no approach, and no share of room
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
@@ -376,15 +379,16 @@ class WithEquality(Constraint):
 
 def test_rows_are_floored_at_what_the_box_and_an_equality_deliver():
     """x0 + x1 <= -0.15 on the box [-0.1, 0.1]² with x0 - x1 = 0.1: the box alone reaches -0.2, the equality
-    confines x0 + x1 to [-0.1, 0.1], so the row is floored at -0.1 and the problem stays feasible."""
+    confines x0 + x1 to [-0.1, 0.1], so the row is floored at -0.1 (plus its share of room, 0.04) and the
+    problem stays feasible."""
     qp = QP(2)
     con = WithEquality(np.full(2, -0.1), np.full(2, 0.1), Rows(np.array([[1.0, 1.0]]), np.array([-0.15])),
                        Rows(np.array([[1.0, -1.0]]), np.array([0.1])))
     qp.build(None, [Target(np.zeros(2))], [con], 0.01)
-    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.1 + FLOOR_ROOM, abs=1e-15)
+    assert qp.floored == 1 and qp.h[0] == pytest.approx(-0.1 + FLOOR_SHARE * 0.4 + FLOOR_ROOM, abs=1e-15)
     result = qp.solve()
     assert result.ok
-    np.testing.assert_allclose(result.x, [0.0, -0.1], atol=1e-6)
+    np.testing.assert_allclose(result.x, [0.02, -0.08], atol=1e-6)
 
 
 def test_the_floor_with_an_equality_is_the_lp_minimum():
@@ -407,7 +411,8 @@ def test_the_floor_with_an_equality_is_the_lp_minimum():
             lp = linprog(G[i], A_eq=a[None, :], b_eq=[a @ x0], bounds=list(zip(lower, upper, strict=True)),
                          method="highs")
             assert lp.status == 0
-            assert qp.h[i] == pytest.approx(lp.fun + FLOOR_ROOM, abs=1e-9)
+            share = FLOOR_SHARE * np.abs(G[i]) @ (upper - lower)
+            assert qp.h[i] == pytest.approx(max(-10.0, lp.fun + share + FLOOR_ROOM), abs=1e-9)
             checked += 1
     assert checked > 300
 

@@ -65,6 +65,12 @@ TIME_LIMIT = 5e-3
 # A floored row keeps this much room (units of Δq) beyond the box's vertex: a feasible set of zero width is exact
 # for daqp but read as infeasible by the iterative solvers (ProxQP, measured: 1448 of 9254 solves in fuzz episodes).
 FLOOR_ROOM = 1e-7
+# Outside 'hold', a row is floored FLOOR_SHARE of its range over the box (Σ_j |G_ij|(ub_j − lb_j), over the
+# bounded joints) above the box's hardest vertex: a row floored at the vertex itself leaves one point of the box,
+# which no second braking row can share, so two pairs braking at once (a hand above the table while its forearm
+# nears the torso) made the QP infeasible. With 10 % of room the relaxed ticks of the fuzz tool's seeds 300-339
+# fell from 1.15 % to 0.05 %; the stop distance is held on the command either way (the stop check).
+FLOOR_SHARE = 0.1
 # ±INF as 0-d arrays: a ufunc converts a Python float operand on every call (~0.2 us at this size)
 _INF, _NEG_INF = np.array(INF), np.array(-INF)
 
@@ -512,8 +518,8 @@ class QP:
     def _floor_rows(self, hold: bool) -> None:
         """Raise each inequality bound h_i to min of G_i Δq over the box and each equality row, the most the
         box can do along the row (a row asking more is infeasible alone; the hardest braking the box allows is
-        the best step there); with ``hold`` also to 0; plus ``FLOOR_ROOM``. Counts the raised rows in
-        ``floored``.
+        the best step there), plus ``FLOOR_SHARE`` of the row's range over the box; with ``hold`` to at least 0
+        instead; plus ``FLOOR_ROOM``. Counts the raised rows in ``floored``.
 
         Over the box alone the minimum is Σ_j min(G_ij lb_j, G_ij ub_j). With an equality a·Δq = β it is the
         LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a concave piecewise-linear
@@ -538,6 +544,9 @@ class QP:
             np.maximum(reach, dual.max(axis=1), out=reach)
         if hold:
             np.maximum(reach, 0.0, out=reach)
+        else:  # room for the other rows: a row never asks more than (1 − FLOOR_SHARE) of the box's reach
+            width = np.where((lb > -INF) & (ub < INF), ub - lb, 0.0)  # an unbounded side has no finite range
+            reach += FLOOR_SHARE * np.abs(G).dot(width)
         reach += FLOOR_ROOM
         raised = reach > h
         self.floored = int(np.count_nonzero(raised))
