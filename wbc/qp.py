@@ -177,24 +177,26 @@ class _Proxqp(_Backend):
 
     def __init__(self, nv: int, time_limit: float = TIME_LIMIT, capacity: int = 32) -> None:
         super().__init__(nv, time_limit)
+        import proxsuite  # here, not in the first solve: the import took ~6 ms of the first tick
+
+        self._proxqp = proxsuite.proxqp
         self._qp = None
         self._capacity = capacity
 
     def solve(self, H, c, C, bu, bl, n_eq):
-        import proxsuite
-
+        proxqp = self._proxqp
         m = C.shape[0]
         n = self.nv
         if self._qp is None or m > self._capacity:
             self._capacity = max(m, self._capacity)
-            self._qp = proxsuite.proxqp.dense.QP(n, 0, self._capacity, True)
+            self._qp = proxqp.dense.QP(n, 0, self._capacity, True)
             s = self._qp.settings
             s.eps_abs, s.eps_rel, s.verbose = 1e-9, 0.0, False
             s.max_iter, s.max_iter_in = PROXQP_ITERATIONS, PROXQP_INNER_ITERATIONS
-            s.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            s.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
             self._C = np.zeros((self._capacity, n))
             self._l, self._u = np.full(self._capacity, -INF), np.full(self._capacity, INF)
-            self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+            self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
             self._initialised = False
         self._C[:m] = C
         self._C[m:] = 0.0
