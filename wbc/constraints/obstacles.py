@@ -187,12 +187,8 @@ class ObstacleConstraint(Constraint):
             return None
         if dt != self._dt:
             self._set_dt(dt)
-        # a: the deceleration this row may count on, m per tick² (module docstring); w = 2a_b (``_set_dt``), its
-        # floor keeping the brake root finite (a pair no joint moves gets no row: h ≥ fastest = 0).
         a_fastest = np.abs(jac).dot(self._a_v_dt)  # (ndarray.dot: the @ operator costs ~0.3 us more)
-        w = a_fastest[:, 0]
-        np.maximum(w, self._a_floor, out=w)
-        np.minimum(w, self._w_cap, out=w)
+        w = self._brake_share(a_fastest[:, 0])
         # damper ξ·dt·(d − d_stop)/(d_i − d_stop) = (d − d_stop)·√(w/(d_i − d_stop)): following it asks
         # ξ²/(d_i − d_stop) ≤ a on entry.
         g = dist - self._d_stop
@@ -230,6 +226,14 @@ class ObstacleConstraint(Constraint):
         labels = self._labels
         return Rows(rows, h.take(keep), tuple([labels[i] for i in active.take(keep).tolist()]))
 
+    def _brake_share(self, a: np.ndarray) -> np.ndarray:
+        """w = 2a_b (m per tick², ``_set_dt``) of rows whose acceleration box delivers a (K,) along ∂d/∂q (module
+        docstring), in place: a capped at w_cap and floored to keep the brake root finite (a pair no joint moves
+        gets no row: h ≥ fastest = 0)."""
+        np.maximum(a, self._a_floor, out=a)
+        np.minimum(a, self._w_cap, out=a)
+        return a
+
     def compute_qp_objective(self, robot: RobotModel, dt: float) -> Objective | None:
         """The recovery cost of the pairs closer than d_s (module docstring), or None if there are none."""
         _, dist, jac = self._pairs(robot)
@@ -238,8 +242,8 @@ class ObstacleConstraint(Constraint):
             return None
         if dt != self._dt:
             self._set_dt(dt)
-        rate = np.sqrt(np.minimum(np.maximum(np.abs(jac[inside]).dot(self._a_v_dt[:, 0]), 1e-12), self._w_cap)
-                       * self._inv_gap)
+        # the damper's rate √(w/(d_i − d_stop)), as in the rows
+        rate = np.sqrt(self._brake_share(np.abs(jac[inside]).dot(self._a_v_dt[:, 0])) * self._inv_gap)
         root_w = math.sqrt(RECOVERY_WEIGHT)
         return Objective.least_squares(root_w * jac[inside], -root_w * (self.d_s - dist[inside]) * rate)
 
