@@ -1,0 +1,184 @@
+"""The paper's offline configuration search for one hand position (method.md 13, 14): IK by nonlinear least
+squares, the major-axis alignment and the clearance as residuals or constraints, on a hand's chain.
+
+Only the chain's joints vary (default hip + arm, 8 for humanoid15); the base, the neck and the other arm keep
+the seed's values. Every quantity is a function of the chain's joint vector x (m,) at fixed other joints:
+
+    hand position       p(x) − p*                 (3,)  m,   ∂/∂x = J_v (LWA, method.md 0)
+    alignment error     e(x) = 1 − (θ̂ᵀv₁)²        ()    method.md 8 (``wbc.analysis.similarity``)
+    elongation share    ρ(x) = θ̂ᵀAθ̂ / tr A         ()    method.md 8
+    clearance           d_i(x) − d_min            (P,)  m, the scene's signed distances (``wbc.obstacles``),
+                                                        clipped at the cutoff beyond which the query is blind
+
+``HandProblem`` evaluates them once per x (a cache by x's bytes, since scipy asks for values and gradients
+at the same x separately). ``solve_ik`` is the paper's Levenberg–Marquardt IK (P eqs 31-33): scipy's
+trust-region reflective least squares over the joint box, whose trust radius plays the role of Sugihara's
+damping (it shrinks as the residual grows and vanishes at a solution), with the alignment and elongation
+as weighted secondary residuals so the search lands on a configuration whose major axis matches θ̂.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from wbc.analysis.hessian import kinematic_hessian
+from wbc.analysis.similarity import alignment_error, elongation_share, major_axis
+from wbc.errors import InputError
+from wbc.robot import Chain, RobotModel
+
+# The eigen-gap floor of the alignment gradient in the search: small, since an optimiser needs the true
+# gradient near its optimum (the QP task uses a larger one for robustness, method.md 8).
+SEARCH_GAP_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class HandEvaluation:
+    """All quantities of the module docstring at one x (m,): ``position`` (3,), ``J_v`` (3, m), ``S`` (plain
+    similarity index, method.md 7), ``e`` and ``de`` (m,), ``rho`` and ``drho`` (m,), ``anisotropy`` λ₂/λ₁,
+    ``clearance`` (P,) and ``dclearance`` (P, m) (empty without a scene)."""
+
+    position: np.ndarray
+    J_v: np.ndarray
+    S: float
+    e: float
+    de: np.ndarray
+    rho: float
+    drho: np.ndarray
+    anisotropy: float
+    clearance: np.ndarray
+    dclearance: np.ndarray
+
+
+class HandProblem:
+    """One hand's chain at fixed other joints, with an optional collision ``scene`` and clearance ``d_min``.
+
+    Args:
+        robot: the model (its kinematics cache is updated by every evaluation).
+        side: 'left' or 'right'. chain: the varying joints (``wbc.robot.Chain``).
+        q_fixed: the full configuration (nq,) whose other entries stay fixed.
+        scene: a ``wbc.obstacles.Scene`` (obstacles and self-collision pairs) or None.
+        d_min: the clearance every pair must keep, m.
+    """
+
+    def __init__(self, robot: RobotModel, side: str, q_fixed: np.ndarray, chain: Chain | str = Chain.HIP_ARM,
+                 scene: object | None = None, d_min: float = 0.02) -> None:
+        self.robot, self.side, self.scene, self.d_min = robot, side, scene, float(d_min)
+        self.frame = robot.hand_frame(side)
+        self.columns = robot.chain_indices(side, chain)
+        self.q_fixed = robot.check_q(q_fixed, "q_fixed").copy()
+        self.lower = robot.limits.q_min[self.columns]
+        self.upper = robot.limits.q_max[self.columns]
+        self.theta: np.ndarray | None = None
+        self._key: bytes | None = None
+        self._value: HandEvaluation | None = None
+
+    def set_axis(self, theta: np.ndarray | None) -> None:
+        """The desired major axis θ (3,) (any length and sign) or None (no alignment quantities)."""
+        if theta is None:
+            self.theta = None
+        else:
+            theta = np.asarray(theta, dtype=float)
+            norm = float(np.linalg.norm(theta)) if theta.shape == (3,) else 0.0
+            if not (np.isfinite(norm) and norm > 0.0):
+                raise InputError(f"axis = {theta.tolist()}: needs a finite, non-zero direction (3,)")
+            self.theta = theta / norm
+        self._key = None
+
+    def q(self, x: np.ndarray) -> np.ndarray:
+        """The full configuration (nq,) of the chain's joints x (m,)."""
+        q = self.q_fixed.copy()
+        q[self.columns] = x
+        return q
+
+    def x(self, q: np.ndarray) -> np.ndarray:
+        """The chain's joints (m,) of a full configuration q (nq,)."""
+        return np.asarray(q, dtype=float)[self.columns].copy()
+
+    def evaluate(self, x: np.ndarray) -> HandEvaluation:
+        """The quantities of the module docstring at x (m,), cached for the last x."""
+        x = np.asarray(x, dtype=float)
+        key = x.tobytes()
+        if key == self._key and self._value is not None:
+            return self._value
+        q = self.q(x)
+        robot = self.robot
+        robot.update(q)
+        J_v = robot.jacobian(self.frame)[:3, self.columns]
+        position = robot.position(self.frame)
+        m = self.columns.size
+        S = e = rho = anisotropy = 0.0
+        de = drho = np.zeros(m)
+        if self.theta is not None:
+            H_v = kinematic_hessian(robot.jacobian(self.frame)[:, self.columns])[:, :3]
+            e, de = alignment_error(J_v, H_v, self.theta, SEARCH_GAP_FLOOR)
+            rho, drho = elongation_share(J_v, H_v, self.theta)
+            axis = major_axis(J_v, self.theta)
+            S, anisotropy = float(min(1.0, abs(axis.direction @ self.theta))), axis.anisotropy
+        clearance, dclearance = np.zeros(0), np.zeros((0, m))
+        if self.scene is not None:
+            query = self.scene.query_current()
+            cutoff = self.scene.cutoff
+            clearance = np.minimum(query.distance, cutoff) - self.d_min
+            dclearance = query.jacobian[:, self.columns]
+        self._key = key
+        self._value = HandEvaluation(position, J_v.copy(), S, e, de, rho, drho, anisotropy, clearance, dclearance)
+        return self._value
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """``q`` (nq,) the configuration found, ``error`` its hand position error (m), ``S`` its similarity index
+    (0 without an axis), ``clearance`` its smallest clearance above d_min (m, +inf without a scene),
+    ``success`` whether the error is within the tolerance and the clearance non-negative."""
+
+    q: np.ndarray
+    error: float
+    S: float
+    clearance: float
+    success: bool
+
+
+def solve_ik(problem: HandProblem, p_target: np.ndarray, x_seed: np.ndarray, axis_weight: float = 0.0,
+             elongation_weight: float = 0.0, rho_target: float = 0.7, clearance_weight: float = 10.0,
+             tolerance: float = 1e-4, max_evaluations: int = 200) -> IKSolution:
+    """IK for the hand at ``p_target`` (3,) from the chain seed ``x_seed`` (m,) (module docstring).
+
+    Residuals: p(x) − p* (3, m); ``axis_weight``·e(x) and ``elongation_weight``·max(ρ_t − ρ(x), 0) when the
+    problem has an axis; ``clearance_weight``·max(−(d_i(x) − d_min), 0) per pair when it has a scene. The
+    weights are relative to a position residual in metres, so a weight of 0.01 trades 1 % of alignment
+    error against a millimetre of position: keep them small, the position is the task.
+    """
+    p_target = np.asarray(p_target, dtype=float)
+    if p_target.shape != (3,) or not np.all(np.isfinite(p_target)):
+        raise InputError(f"p_target = {p_target.tolist()}: expected 3 finite numbers (m)")
+    aligned = problem.theta is not None and (axis_weight > 0.0 or elongation_weight > 0.0)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        ev = problem.evaluate(x)
+        parts = [ev.position - p_target]
+        if aligned:
+            parts.append([axis_weight * ev.e, elongation_weight * max(rho_target - ev.rho, 0.0)])
+        if ev.clearance.size:
+            parts.append(clearance_weight * np.maximum(-ev.clearance, 0.0))
+        return np.concatenate(parts)
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        ev = problem.evaluate(x)
+        parts = [ev.J_v]
+        if aligned:
+            parts.append([axis_weight * ev.de, -elongation_weight * ev.drho * (ev.rho < rho_target)])
+        if ev.clearance.size:
+            parts.append(-clearance_weight * ev.dclearance * (ev.clearance < 0.0)[:, None])
+        return np.vstack(parts)
+
+    lo, hi = problem.lower, problem.upper
+    x0 = np.clip(np.asarray(x_seed, dtype=float), lo, hi)
+    result = least_squares(residual, x0, jac=jacobian, bounds=(lo, hi), method="trf", x_scale="jac",
+                           xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+    ev = problem.evaluate(result.x)
+    error = float(np.linalg.norm(ev.position - p_target))
+    clearance = float(ev.clearance.min()) if ev.clearance.size else float("inf")
+    return IKSolution(problem.q(result.x), error, ev.S, clearance, error <= tolerance and clearance >= 0.0)
