@@ -1,0 +1,459 @@
+"""The offline plan of a hand path: a joint trajectory q(t) whose major axis follows the path's desired axis as
+closely as the static ceiling allows, within the joint limits and clearances (method.md 14).
+
+A myopic controller cannot anticipate a turn: the arm must already be in the right region of its null space
+when the desired axis turns. The plan is made in three steps:
+
+1. **Knots.** Times along the path, at most ``knot_spacing`` apart and closer where the desired axis turns
+   fast (at most ``max_axis_turn`` between knots).
+2. **Candidates and a dynamic programme.** At each knot, the distinct local maxima of S with the hand on the
+   path (``wbc.ceiling``: the paper's configuration search, made continuous by warm starts from the
+   neighbouring knots). A dynamic programme picks one candidate per knot, maximising Σ S² under the joint
+   speed budget between knots: where the best sequence must switch branches it can only do so through
+   candidates within reach, so the switch starts early enough for the limits.
+3. **A trajectory optimisation** over all knots at once (scipy's sparse least squares): the hand on the path,
+   the alignment error, the joint velocities and accelerations within a share of their limits, the clearance,
+   and a small acceleration cost, from the dynamic programme's sequence. Between knots q(t) is scipy's
+   clamped cubic spline through the knots (at rest at both ends).
+
+Why this split: the dynamic programme is global over the branches the configuration search finds (a local
+optimiser over the whole path stays on the branch it starts in), and the trajectory optimisation makes the
+chosen sequence smooth and feasible, which a choice among discrete candidates alone is not.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+
+from wbc.analysis.extended import conventional_and_proposed
+from wbc.analysis.similarity import major_axis
+from wbc.ceiling import Ceiling, Optimum, distinct, maximise_similarity, static_ceiling
+from wbc.errors import ConfigError, InputError
+from wbc.fields import parse_json, read_text
+from wbc.ik import HandProblem
+from wbc.robot import Chain, RobotModel
+
+# Joint steps within this fraction over their budget count as within reach (the continuations end on their box).
+REACH_TOLERANCE = 1e-6
+# The smoothing's weight of a limit's relative excess, against a position residual in mm: 10 % over a limit
+# costs as much as 10 mm off the path.
+HINGE = 100.0
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner parameters (module docstring).
+
+    knot_spacing: s, the longest time between knots. max_axis_turn: rad, the largest turn of the desired axis
+    between knots. min_knot_spacing: s. velocity_share, acceleration_share: the fractions of the joints'
+    velocity and acceleration limits the plan may use (the rest is the tracker's, to correct errors).
+    limit_margin: rad kept from every joint limit. clearance: m every collision pair keeps. random_starts,
+    restart_every, keep: the configuration search per knot (``wbc.ceiling.static_ceiling``); tracks: the
+    candidates kept per knot after the continuations (``candidate_layers``). axis_weight:
+    weight of the alignment error against a position residual in mm. acceleration_weight: of the joints'
+    acceleration (rad/s²) in the smoothing. seed: of the random starts.
+    """
+
+    knot_spacing: float = 0.1
+    max_axis_turn: float = 0.15
+    min_knot_spacing: float = 0.02
+    velocity_share: float = 0.6
+    acceleration_share: float = 0.5
+    limit_margin: float = 0.03
+    clearance: float = 0.04
+    random_starts: int = 4
+    restart_every: int = 10
+    keep: int = 4
+    tracks: int = 8
+    axis_weight: float = 3.0
+    acceleration_weight: float = 1e-3
+    seed: int = 0
+
+
+@dataclass
+class Plan:
+    """A planned joint trajectory on the dense grid ``t`` (N,) s of its path.
+
+    q, dq (N, nq): rad (m), rad/s. hand_position (N, 3): the plan's hand (forward kinematics of q), m;
+    path_position (N, 3), axis (N, 3): the path it follows. s_index (N,): the plain similarity index of q
+    against the axis (method.md 7); anisotropy (N,) λ₂/λ₁; manipulability_conventional and
+    manipulability_proposed (N,): the translational measures of the hand's chain (method.md 2, 6).
+    t_ceiling, s_ceiling (M,): the ceiling found at the knots. planning_time_s: wall time of ``plan_path``.
+    """
+
+    side: str
+    joint_names: tuple[str, ...]
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    hand_position: np.ndarray
+    path_position: np.ndarray
+    axis: np.ndarray
+    s_index: np.ndarray
+    anisotropy: np.ndarray
+    manipulability_conventional: np.ndarray
+    manipulability_proposed: np.ndarray
+    t_ceiling: np.ndarray
+    s_ceiling: np.ndarray
+    planning_time_s: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) (nq,) at time t, linear between samples; the end values (dq = 0) after the end."""
+        if t >= self.t[-1]:
+            return self.q[-1].copy(), np.zeros(self.q.shape[1])
+        t = max(float(t), float(self.t[0]))
+        k = min(int(np.searchsorted(self.t, t, side="right")) - 1, self.t.size - 2)
+        w = (t - self.t[k]) / (self.t[k + 1] - self.t[k])
+        return ((1 - w) * self.q[k] + w * self.q[k + 1]), ((1 - w) * self.dq[k] + w * self.dq[k + 1])
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
+        out["joint_names"] = list(self.joint_names)
+        return out
+
+    def save(self, path: str | Path) -> None:
+        """Write the plan as JSON (``load_plan`` reads it back)."""
+        Path(path).write_text(json.dumps(self.to_json()))
+
+
+_ARRAY_SHAPES = {"t": ("N",), "q": ("N", "nq"), "dq": ("N", "nq"), "hand_position": ("N", 3),
+                 "path_position": ("N", 3), "axis": ("N", 3), "s_index": ("N",), "anisotropy": ("N",),
+                 "manipulability_conventional": ("N",), "manipulability_proposed": ("N",),
+                 "t_ceiling": ("M",), "s_ceiling": ("M",)}
+
+
+def load_plan(path: str | Path) -> Plan:
+    """A plan file written by ``Plan.save``; a ``ConfigError`` naming the file and the field otherwise."""
+    path = Path(path)
+    data = parse_json(read_text(path), str(path))
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a JSON object with the keys {sorted(_ARRAY_SHAPES)}")
+    missing = [k for k in (*_ARRAY_SHAPES, "side", "joint_names") if k not in data]
+    if missing:
+        raise ConfigError(f"{path}: missing key(s) {missing}")
+    names = data["joint_names"]
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names) and names):
+        raise ConfigError(f"{path}: joint_names = {names!r}: expected a list of joint names")
+    sizes = {"nq": len(names)}
+    arrays = {}
+    for key, shape in _ARRAY_SHAPES.items():
+        try:
+            arr = np.asarray(data[key], dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path}: {key}: not an array of numbers") from None
+        for axis, size in enumerate(shape):
+            if isinstance(size, str) and size not in sizes and arr.ndim > axis:
+                sizes[size] = arr.shape[axis]
+        expected = tuple(sizes.get(s, s) if isinstance(s, str) else s for s in shape)
+        if arr.shape != expected:
+            raise ConfigError(f"{path}: {key}: shape {arr.shape}, expected {expected}")
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            raise ConfigError(f"{path}: {key}[{', '.join(map(str, bad[0]))}] = {arr[tuple(bad[0])]}: not finite")
+        arrays[key] = arr
+    if arrays["t"].size < 2 or np.any(np.diff(arrays["t"]) <= 0):
+        raise ConfigError(f"{path}: t: expected at least 2 strictly increasing times")
+    if data["side"] not in ("left", "right"):
+        raise ConfigError(f"{path}: side = {data['side']!r}: expected 'left' or 'right'")
+    return Plan(data["side"], tuple(names), planning_time_s=float(data.get("planning_time_s", 0.0)),
+                info=dict(data.get("info", {})), **arrays)
+
+
+def knot_indices(t: np.ndarray, axis: np.ndarray, config: PlannerConfig) -> np.ndarray:
+    """Indices (K,) into the samples t (N,) of the knots (module docstring), first and last included."""
+    out = [0]
+    turned = 0.0
+    for k in range(1, t.size):
+        c = float(np.clip(abs(axis[k] @ axis[k - 1]), -1.0, 1.0))
+        turned += math.acos(c)
+        dt = t[k] - t[out[-1]]
+        if dt >= config.knot_spacing - 1e-9 or (turned >= config.max_axis_turn and dt >= config.min_knot_spacing):
+            out.append(k)
+            turned = 0.0
+    if out[-1] != t.size - 1:
+        if t[-1] - t[out[-1]] < config.min_knot_spacing and len(out) > 1:
+            out[-1] = t.size - 1
+        else:
+            out.append(t.size - 1)
+    return np.asarray(out)
+
+
+def _reach_ratio(here: list[Optimum], prev: list[Optimum], budget: np.ndarray) -> np.ndarray:
+    """The largest joint step between each pair of candidates as a multiple of ``budget`` (m,): (here, prev)."""
+    a, b = np.array([o.x for o in here]), np.array([o.x for o in prev])
+    return (np.abs(a[:, None, :] - b[None, :, :]) / budget).max(axis=2)
+
+
+def _path_cost(candidates: list[Optimum], neighbours: list[Optimum], neighbour_cost: np.ndarray,
+               budget: np.ndarray) -> np.ndarray:
+    """Each candidate's path cost (1 − S² plus the cheapest neighbour within reach, +inf without one)."""
+    own = np.array([1.0 - o.S**2 for o in candidates])
+    if not neighbours:
+        return own
+    reach = _reach_ratio(candidates, neighbours, budget) <= 1.0 + REACH_TOLERANCE
+    return own + np.where(reach, neighbour_cost[None, :], np.inf).min(axis=1)
+
+
+def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarray, ceiling: Ceiling,
+                     dt: np.ndarray, speed: np.ndarray, tracks: int) -> list[tuple[Optimum, ...]]:
+    """The candidates at each knot (K layers): the ceiling's local optima and their continuations in time, each
+    continuation the best S within one knot step's joint reach (speed·dt) of a candidate of the neighbouring
+    knot, so it is reachable from its seed by construction.
+
+    A forward sweep keeps, per knot, the ``tracks`` candidates with the best sequence from the start (a
+    beam of the dynamic programme: its best continuation always survives, so a sequence within the joint
+    speeds always exists); a backward sweep adds the ``tracks`` best continuations back in time from the
+    later knots, which show where a later branch must already be earlier on.
+    """
+    K = len(ceiling.optima)
+    forward: list[list[Optimum]] = []
+    cost = np.zeros(0)
+    for k in range(K):
+        problem.set_axis(axes[k])
+        found = list(ceiling.optima[k])
+        if k:
+            step = speed * dt[k - 1]
+            found += [opt for seed in forward[-1]
+                      if (opt := maximise_similarity(problem, positions[k], seed.x, step)) is not None]
+        found = list(distinct(found))
+        all_cost = _path_cost(found, forward[-1] if k else [], cost, speed * dt[k - 1] if k else speed)
+        best = np.argsort(all_cost, kind="stable")[:tracks]
+        forward.append([found[i] for i in best])
+        cost = all_cost[best]
+    layers = [tuple(forward[-1])]
+    cost = np.array([1.0 - o.S**2 for o in forward[-1]])
+    for k in range(K - 2, -1, -1):
+        problem.set_axis(axes[k])
+        step = speed * dt[k]
+        later = list(layers[0])
+        found = distinct([opt for seed in later if (opt := maximise_similarity(problem, positions[k], seed.x, step))
+                          is not None])
+        found_cost = _path_cost(list(found), later, cost, step)
+        best = [found[i] for i in np.argsort(found_cost, kind="stable")[:tracks]]
+        layer = list(distinct([*forward[k], *best]))
+        cost = _path_cost(layer, later, cost, step)
+        layers.insert(0, tuple(layer))
+    return layers
+
+
+def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np.ndarray,
+                    x_start: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """The dynamic programme of the module docstring: one candidate per knot (K, m), maximising Σ S² with each
+    joint's step between knots k, k+1 within speed·dt[k] (m,); a step beyond it costs 1000 (1 + the largest
+    excess ratio), so a sequence always exists. Returns the sequence and its number of over-budget
+    steps. ``x_start``: a configuration the first knot should be near (0.1 per rad of distance)."""
+    optima = layers
+    K = len(optima)
+    cost = [np.array([1.0 - o.S**2 for o in layer]) for layer in optima]
+    if x_start is not None:
+        cost[0] = cost[0] + np.array([0.1 * np.abs(o.x - x_start).max() for o in optima[0]])
+    total, back = [cost[0]], []
+    for k in range(1, K):
+        prev = np.array([o.x for o in optima[k - 1]])
+        here = np.array([o.x for o in optima[k]])
+        ratio = (np.abs(here[:, None, :] - prev[None, :, :]) / (speed * dt[k - 1])).max(axis=2)  # (here, prev)
+        # over budget: only where no candidate is within reach (a failed continuation), and then dearly
+        excess = np.maximum(ratio - 1.0 - REACH_TOLERANCE, 0.0)
+        step = total[-1][None, :] + np.where(excess > 0.0, 1e3 * (1.0 + excess), 0.0) + 1e-3 * ratio
+        back.append(np.argmin(step, axis=1))
+        total.append(cost[k] + step.min(axis=1))
+    j = int(np.argmin(total[-1]))
+    chosen = [j]
+    for k in range(K - 2, -1, -1):
+        j = int(back[k][j])
+        chosen.append(j)
+    chosen.reverse()
+    xs = np.array([optima[k][j].x for k, j in enumerate(chosen)])
+    over = np.abs(np.diff(xs, axis=0)) / (speed * dt[:, None]) > 1.0 + REACH_TOLERANCE
+    return xs, int(over.any(axis=1).sum())
+
+
+def _smooth(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
+            speed: np.ndarray, accel: np.ndarray, config: PlannerConfig) -> np.ndarray:
+    """The trajectory optimisation of the module docstring from the knots' sequence xs (K, m); returns (K, m).
+
+    Residuals, per knot k: 1e3·(p(x_k) − p_k) (mm), axis_weight·e_k, 10·max(−clearance_k, 0) (cm); per
+    joint and step: 100·max(|Δx|/Δt − v, 0)/v and 100·max(|second difference| − a, 0)/a, and
+    acceleration_weight·(second difference) (rad/s²). The first and last knots are at rest (the spline is
+    clamped), so their velocity rows include the rest state.
+    """
+    K, m = xs.shape
+    h = np.diff(t)
+    n_pos, n_axis, n_clear = 3 * K, K, K
+    n_vel = (K - 1) * m
+    n_acc = K * m
+    problem_has_scene = problem.scene is not None
+
+    # the second divided difference at each knot with the clamped ends (a virtual rest knot mirrored):
+    # a_k = 2[(x_{k+1} − x_k)/h_k − (x_k − x_{k−1})/h_{k−1}]/(h_k + h_{k−1}), and at the ends 2(x_1 − x_0)/h_0²
+    def second_difference_matrix() -> coo_matrix:
+        rows, cols, vals = [], [], []
+        for k in range(K):
+            if k == 0 or k == K - 1:
+                j, hk = (1, h[0]) if k == 0 else (K - 2, h[-1])
+                rows += [k, k]
+                cols += [k, j]
+                vals += [-2.0 / hk**2, 2.0 / hk**2]
+            else:
+                a, b = h[k - 1], h[k]
+                rows += [k, k, k]
+                cols += [k - 1, k, k + 1]
+                vals += [2.0 / (a * (a + b)), -2.0 / (a * b), 2.0 / (b * (a + b))]
+        return coo_matrix((vals, (rows, cols)), shape=(K, K)).tocsr()
+
+    D2 = second_difference_matrix()
+
+    def unpack(z: np.ndarray) -> np.ndarray:
+        return z.reshape(K, m)
+
+    def residual(z: np.ndarray) -> np.ndarray:
+        x = unpack(z)
+        pos, ax, cl = np.empty((K, 3)), np.empty(K), np.zeros(K)
+        for k in range(K):
+            problem.set_axis(axes[k])
+            ev = problem.evaluate(x[k])
+            pos[k] = 1e3 * (ev.position - positions[k])
+            ax[k] = config.axis_weight * ev.e
+            if problem_has_scene and ev.clearance.size:
+                cl[k] = 10.0 * max(-float(ev.clearance.min()), 0.0) * 100.0
+        vel = np.diff(x, axis=0) / h[:, None]
+        acc = D2 @ x
+        return np.concatenate((pos.ravel(), ax, cl,
+                               (HINGE * np.maximum(np.abs(vel) - speed, 0.0) / speed).ravel(),
+                               (HINGE * np.maximum(np.abs(acc) - accel, 0.0) / accel).ravel(),
+                               (config.acceleration_weight * acc).ravel()))
+
+    def jacobian(z: np.ndarray) -> coo_matrix:
+        x = unpack(z)
+        rows, cols, vals = [], [], []
+
+        def block(r0: np.ndarray, c0: np.ndarray, v: np.ndarray) -> None:
+            rows.append(r0.ravel())
+            cols.append(c0.ravel())
+            vals.append(v.ravel())
+
+        jm = np.arange(m)
+        for k in range(K):
+            problem.set_axis(axes[k])
+            ev = problem.evaluate(x[k])
+            c = k * m + jm
+            block(np.repeat(3 * k + np.arange(3), m), np.tile(c, 3), 1e3 * ev.J_v)
+            block(np.full(m, n_pos + k), c, config.axis_weight * ev.de)
+            if problem_has_scene and ev.clearance.size and ev.clearance.min() < 0.0:
+                i = int(np.argmin(ev.clearance))
+                block(np.full(m, n_pos + n_axis + k), c, -1e3 * ev.dclearance[i])
+        base = n_pos + n_axis + n_clear
+        vel = np.diff(x, axis=0) / h[:, None]
+        active = np.abs(vel) > speed
+        g = HINGE * np.sign(vel) * active / (speed * h[:, None])  # (K-1, m)
+        r = base + np.arange(n_vel).reshape(K - 1, m)
+        kk = np.arange(K - 1)[:, None] * m + jm[None, :]
+        block(r, kk + m, g)
+        block(r, kk, -g)
+        base += n_vel
+        acc = D2 @ x
+        active = (np.abs(acc) > accel)
+        D2c = D2.tocoo()
+        for scale in ("hinge", "cost"):
+            for ri, ci, vi in zip(D2c.row, D2c.col, D2c.data, strict=True):
+                if scale == "hinge":
+                    w = HINGE * np.sign(acc[ri]) * active[ri] / accel * vi
+                else:
+                    w = config.acceleration_weight * vi * np.ones(m)
+                block(base + ri * m + jm, ci * m + jm, w)
+            base += n_acc
+        return coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(base, K * m)).tocsr()
+
+    lo = np.tile(problem.lower, K)
+    hi = np.tile(problem.upper, K)
+    z0 = np.clip(xs.ravel(), lo, hi)
+    result = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf", tr_solver="lsmr",
+                           x_scale=1.0, max_nfev=60, ftol=1e-8, xtol=1e-10, gtol=1e-8)
+    return unpack(result.x).copy()
+
+
+def plan_path(robot: RobotModel, side: str, t: np.ndarray, positions: np.ndarray, axes: np.ndarray,
+              q_start: np.ndarray, scene: Any | None = None, config: PlannerConfig | None = None,
+              chain: Chain | str = Chain.HIP_ARM) -> Plan:
+    """Plan the hand ``side`` along the samples t (N,), positions (N, 3), axes (N, 3) (module docstring).
+
+    ``q_start`` (nq,) gives the fixed joints (base, neck, other arm) and the start the first knot is drawn to;
+    ``scene`` (``wbc.obstacles.Scene``) the obstacles and self-collision pairs to keep ``config.clearance``
+    from. Raises ``InputError`` naming the first knot whose position no configuration reaches.
+    """
+    config = config or PlannerConfig()
+    start = time.perf_counter()
+    t, positions, axes = (np.asarray(a, dtype=float) for a in (t, positions, axes))
+    problem = HandProblem(robot, side, q_start, chain, scene, config.clearance, config.limit_margin)
+    knots = knot_indices(t, axes, config)
+    ceiling = static_ceiling(problem, t[knots], positions[knots], axes[knots], config.random_starts,
+                             config.restart_every, config.seed, config.keep)
+    for k, layer in zip(knots, ceiling.optima, strict=True):
+        if not layer:
+            raise InputError(f"path sample {k} (t = {t[k]:.3f} s, position {positions[k].tolist()}): no "
+                             f"configuration puts the {side} hand there within the joint limits and clearances")
+    lim = robot.limits
+    speed = config.velocity_share * lim.velocity[problem.columns]
+    accel = config.acceleration_share * lim.acceleration[problem.columns]
+    h = np.diff(t[knots])
+    layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, h, speed, config.tracks)
+    xs, over_budget = choose_sequence(layers, h, speed, problem.x(q_start))
+    t_dp = time.perf_counter()
+    xs = _smooth(problem, t[knots], positions[knots], axes[knots], xs, speed, accel, config)
+    spline = CubicSpline(t[knots], xs, bc_type="clamped")
+    x_dense, dx_dense = spline(t), spline(t, 1)
+    x_dense = np.clip(x_dense, robot.limits.q_min[problem.columns], robot.limits.q_max[problem.columns])
+    q = np.repeat(problem.q_fixed[None, :], t.size, axis=0)
+    dq = np.zeros_like(q)
+    q[:, problem.columns], dq[:, problem.columns] = x_dense, dx_dense
+    plan = measure(robot, side, t, q, dq, positions, axes, scene, chain)
+    plan.t_ceiling, plan.s_ceiling = t[knots], ceiling.s_ceiling
+    plan.planning_time_s = time.perf_counter() - start
+    plan.info = {"knots": int(knots.size), "over_budget_steps": over_budget,
+                 "sequence_s_p05": float(np.percentile([layers[k][0].S for k in range(len(layers))], 5)),
+                 "smoothing_time_s": time.perf_counter() - t_dp}
+    return plan
+
+
+def measure(robot: RobotModel, side: str, t: np.ndarray, q: np.ndarray, dq: np.ndarray, positions: np.ndarray,
+            axes: np.ndarray, scene: Any | None = None, chain: Chain | str = Chain.HIP_ARM) -> Plan:
+    """A ``Plan`` of the trajectory q, dq (N, nq) on t (N,) with its measures (the ceiling left empty): the
+    hand position, S and anisotropy against ``axes`` (N, 3), and the conventional and proposed translational
+    manipulability with the joint limits and, given a scene, the obstacle distances (method.md 2, 6)."""
+    frame = robot.hand_frame(side)
+    columns = robot.chain_indices(side, chain)
+    lim = robot.limits
+    n = t.size
+    hand, s_index, aniso = np.empty((n, 3)), np.empty(n), np.empty(n)
+    conventional, proposed = np.empty(n), np.empty(n)
+    for k in range(n):
+        robot.update(q[k])
+        J = robot.jacobian(frame)[:, columns]
+        hand[k] = robot.position(frame)
+        axis = major_axis(J[:3], axes[k])
+        s_index[k], aniso[k] = min(1.0, abs(float(axis.direction @ axes[k]) / np.linalg.norm(axes[k]))), \
+            axis.anisotropy
+        d = dJ = None
+        if scene is not None:
+            query = scene.query_current()
+            d, dJ = query.active_distance, query.active_jacobian[:, columns]
+        m = conventional_and_proposed(J, q[k, columns], lim.q_min[columns], lim.q_max[columns], d, dJ)
+        conventional[k] = m["conventional_translational"]["manipulability"]
+        proposed[k] = m["proposed_translational"]["manipulability"]
+    return Plan(side, robot.joint_names, np.asarray(t, float), q, dq, hand, np.asarray(positions, float),
+                np.asarray(axes, float), s_index, aniso, conventional, proposed, np.zeros(0), np.zeros(0))
