@@ -4,6 +4,7 @@ failures reported rather than raised, violation within the 1e-6 tolerance."""
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tests.conftest import random_q
@@ -12,6 +13,7 @@ from wbc.constraints import JointLimitConstraint
 from wbc.constraints.base import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, INF, QP, SOLVERS, make_backend, merge_bounds
+from wbc.tasks import FrameTask, PostureTask
 from wbc.tasks.base import Objective, Task
 
 NV = 18
@@ -343,6 +345,33 @@ def test_build_sums_the_factored_terms_as_the_dense_ones(robot, gain_cap, weight
         assert np.array_equal(factored.H, factored.H.T)
         np.testing.assert_array_equal(factored.metric, dense.metric)
     assert weighting == bool((factored.metric > 1.0).any())
+
+
+@pytest.mark.parametrize("gain_cap", [None, 0.25])
+def test_the_gain_cap_scales_the_gain_part_never_the_feed_forward(robot, gain_cap):
+    """c = Aᵀ(s·r − dt·rate) of a least-squares term and s·c − dt·rate of a diagonal one, s = cap/gain above the
+    cap (else 1): a cap that scaled the feed-forward too would give s·Aᵀ(r − dt·rate), ~3x off here."""
+    dt = 0.01
+    robot.update(robot.q_home)
+    hand = FrameTask(robot, "left", position_weight=[100.0, 50.0, 20.0], orientation_weight=2.0, gain=0.9)
+    T = robot.placement(hand.frame)  # targets near the robot: the gain part no larger than the feed-forward
+    hand.set_target(T.translation + 0.005, pin.exp3(np.full(3, 0.01)) @ T.rotation,
+                    velocity=[1.0, -0.5, 0.8, 1.0, 0.0, -2.0])
+    posture = PostureTask(robot, weight=0.5, gain=0.9)
+    posture.set_target(robot.q_home + 0.01, velocity=np.full(robot.nv, 1.0))
+    s = 1.0 if gain_cap is None else gain_cap / 0.9
+    for task in (hand, posture):
+        term = task.compute_qp_objective(robot)
+        assert term.rate is not None and np.abs(term.rate).max() > 0.1
+        if term.A is not None:
+            expected, scaled = term.A.T @ (s * term.r - dt * term.rate), s * term.A.T @ (term.r - dt * term.rate)
+        else:
+            expected, scaled = s * term.c - dt * term.rate, s * (term.c - dt * term.rate)
+        qp = QP(robot.nv, gain_cap=gain_cap)
+        qp.build(robot, [task], [], dt)
+        np.testing.assert_allclose(qp.c, expected, rtol=1e-12, atol=1e-14, err_msg=task.name)
+        if gain_cap is not None:
+            assert np.abs(qp.c - scaled).max() > 0.1 * np.abs(expected).max()
 
 
 @pytest.mark.parametrize("solver", ["osqp", "proxqp"])

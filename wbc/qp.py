@@ -291,8 +291,8 @@ class QP:
         tolerance: largest accepted violation of a row by the returned solution (units of Δq).
         time_limit: the longest an OSQP solve may run, s (``TIME_LIMIT``); an expired solve fails.
         gain_cap: the largest effective task gain (fraction of a task's error closed per tick); a task with a
-            higher ``gain`` has its linear term scaled down to it, unless the task sets ``rate_limited`` False
-            (see ``ControllerConfig.max_task_rate``). None: no cap.
+            higher ``gain`` has the gain part of its linear term scaled down to it (not its feed-forward),
+            unless the task sets ``rate_limited`` False (see ``ControllerConfig.max_task_rate``). None: no cap.
     """
 
     def __init__(self, nv: int, solver: str = "daqp", regularization: float = 1e-3, metric_cap: float = 1e4,
@@ -409,7 +409,9 @@ class QP:
         """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
 
         The tasks' least-squares terms (``Objective.least_squares``) are stacked into rows A (m, nv) and a
-        residual r (m,), so H = AᵀA + Σ other terms' H + diag(ε·W + Σμ) and c = Aᵀr + Σ other terms' c.
+        residual r − dt·rate (m,), so H = AᵀA + Σ other terms' H + diag(ε·W + Σμ) and c = Aᵀ(r − dt·rate) +
+        Σ other terms' (c − dt·rate). The gain cap scales a capped task's r (or c) only, never its feed-forward
+        rate (method.md 10).
         Each inequality bound is floored at what the merged box can deliver along its row (``_floor_rows``).
 
         ``relax`` (``RELAX_LEVELS``, the fallbacks when the full problem is infeasible): 'acceleration' drops
@@ -447,6 +449,8 @@ class QP:
                 residual[m:end] = term.r
             else:  # c = Aᵀr is linear in the gain: the term of gain = cap
                 np.multiply(term.r, scale, out=residual[m:end])
+            if term.rate is not None:  # the feed-forward, never scaled by the cap: r − dt·rate
+                residual[m:end] -= dt * term.rate
             m = end
         if m:  # H = ΣAᵀA and c = ΣAᵀr of the least-squares terms, one product each
             if m != self._m_rows:  # views made once: each slice costs a NumPy call per tick
@@ -467,6 +471,8 @@ class QP:
                     np.add(c, term.c, out=c)
                 else:
                     c += scale * term.c
+            if term.rate is not None:  # c − dt·rate, as the least-squares residual
+                c -= dt * term.rate
         weights: list[np.ndarray] = []  # the constraints' metrics, W their product
         bounds: list[Bounds] = []
         ineq: list[Rows] = []

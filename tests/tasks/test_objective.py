@@ -30,7 +30,12 @@ def test_factored_forms_give_their_H_and_c():
     term = Objective.diagonal(d)
     assert not term.has_c and not term.c.any() and term.c.shape == (5,)
     term = Objective(np.eye(2), np.ones(2))
-    assert term.has_c and term.A is None and term.d is None and term.mu == 0.0
+    assert term.has_c and term.A is None and term.d is None and term.mu == 0.0 and term.rate is None
+    rate = rng.standard_normal(4)
+    term = Objective.least_squares(A, r, rate=rate)  # the feed-forward is the QP's (dt), not in c
+    assert term.rate is rate and Objective.least_squares(A, r).rate is None
+    np.testing.assert_allclose(term.c, A.T @ r, rtol=1e-14)
+    assert Objective.diagonal(d, c, rate=c).rate is c and Objective.diagonal(d, c).rate is None
 
 
 def test_every_task_and_the_base_class_term_match_the_dense_formula(robot):

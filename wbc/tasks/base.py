@@ -4,16 +4,22 @@ The QP variable is the joint displacement Δq (nv,) over one control period (met
 form, consistent units). A task with error e(q) (k,) and Jacobian J = ∂e/∂q (k, nv) asks for
 e(q + Δq) ≈ (1 − gain)·e(q), i.e. it contributes
 
-    ‖√W (J Δq + gain·e)‖² + μ ‖Δq‖²,   μ = lm_damping · ‖√W e‖²   (Levenberg–Marquardt damping)
+    ‖√W (J Δq + gain·e − dt·ṙ)‖² + μ ‖Δq‖²,   μ = lm_damping · ‖√W e‖²   (Levenberg–Marquardt damping)
 
-to the objective, so H += JᵀWJ + μI and c += gain·JᵀW e: the least-squares ``Objective`` with rows √W J and
-residual gain·√W e. ``weight`` W is a scalar or a (k,) vector of per-row weights (cost units:
-1/(error unit)²).
+to the objective, so H += JᵀWJ + μI and c += JᵀW (gain·e − dt·ṙ): the least-squares ``Objective`` with rows
+√W J, residual gain·√W e and rate √W ṙ. ``weight`` W is a scalar or a (k,) vector of per-row weights (cost
+units: 1/(error unit)²).
+
+Feed-forward (method.md 10): ṙ (k,) = −∂e/∂t, the rate of change of a moving target in the error's
+coordinates (error unit/s), so that e(q + Δq, t + dt) ≈ (1 − gain)·e(q, t) holds for a moving target too;
+without it a target moving at rate ṙ is followed with a lag e = dt·ṙ/gain. ṙ = 0 (no rate) for a target at
+rest. The gain cap of ``QP.build`` scales the gain part only, never the feed-forward.
 
 Errors that grow with the distance to a target (a hand position, a base position) enter the QP saturated
 (``saturate``, ``MAX_POSITION_ERROR``): any finite target, however far, asks for the same step as one at that
 distance in its direction, so a target 1e12 m away gives the same command as one 0.2 m away and no term of the
-QP carries numbers near 1e12. The reported error (``compute_error``) is not saturated.
+QP carries numbers near 1e12. The reported error (``compute_error``) is not saturated, and neither is the
+feed-forward.
 """
 
 from __future__ import annotations
@@ -34,37 +40,43 @@ class Objective:
     The built-in tasks return one of two factored forms instead, which ``QP.build`` sums with a few NumPy
     calls for all tasks together rather than a few per task (each call costs ~1 us at this size):
 
-    - ``Objective.least_squares(A, r, mu)``: ½‖AΔq + r‖² + ½μ‖Δq‖² less its constant, i.e. H = AᵀA + μI and
-      c = Aᵀr, with rows A (k, nv), residual r (k,) and μ ≥ 0 (LM damping). The QP stacks the rows of every
-      such term and forms ΣAᵀA and ΣAᵀr with one product each.
-    - ``Objective.diagonal(d, c, mu)``: H = diag(d) + μI with d (nv,), and c (nv,) or None for c = 0 (then
-      ``has_c`` is False and the QP skips it); the QP adds d to the diagonal of its H.
+    - ``Objective.least_squares(A, r, mu, rate)``: ½‖AΔq + r − dt·rate‖² + ½μ‖Δq‖² less its constant, i.e.
+      H = AᵀA + μI and linear term Aᵀ(r − dt·rate), with rows A (k, nv), residual r (k,) (the gain part
+      gain·√W e), μ ≥ 0 (LM damping) and ``rate`` (k,) the feed-forward √W ṙ (module docstring), None for 0.
+      The QP stacks the rows of every such term and forms ΣAᵀA and the linear term with one product each.
+    - ``Objective.diagonal(d, c, mu, rate)``: H = diag(d) + μI with d (nv,), and linear term c − dt·rate with
+      c (nv,) or None for c = 0 (then ``has_c`` is False and the QP skips it) and ``rate`` (nv,) the
+      feed-forward (W q̇* of a posture), None for 0; the QP adds d to the diagonal of its H.
 
-    ``A``, ``r`` and ``d`` are None outside their form, ``mu`` is 0. ``H`` and ``c`` of a factored form are
-    formed on first access, read-only.
+    The period dt is the QP's (``QP.build`` forms r − dt·rate and c − dt·rate): ``c`` is the linear term
+    without the feed-forward, Aᵀr for the least-squares form, and the gain cap scales r and c only. ``A``,
+    ``r``, ``d`` and ``rate`` are None outside their form (the dense form has no feed-forward), ``mu`` is 0.
+    ``H`` and ``c`` of a factored form are formed on first access, read-only.
     """
 
-    __slots__ = ("A", "_H", "_c", "d", "has_c", "mu", "r")
+    __slots__ = ("A", "_H", "_c", "d", "has_c", "mu", "r", "rate")
 
     def __init__(self, H: np.ndarray, c: np.ndarray) -> None:
         self._H, self._c, self.has_c = H, c, True
-        self.A = self.r = self.d = None
+        self.A = self.r = self.d = self.rate = None
         self.mu = 0.0
 
     @classmethod
-    def least_squares(cls, A: np.ndarray, r: np.ndarray, mu: float = 0.0) -> Objective:
-        """The term of ½‖AΔq + r‖² + ½μ‖Δq‖², A (k, nv), r (k,)."""
+    def least_squares(cls, A: np.ndarray, r: np.ndarray, mu: float = 0.0, rate: np.ndarray | None = None
+                      ) -> Objective:
+        """The term of ½‖AΔq + r − dt·rate‖² + ½μ‖Δq‖², A (k, nv), r (k,), rate (k,) or None."""
         term = cls.__new__(cls)
         term._H = term._c = term.d = None
-        term.A, term.r, term.mu, term.has_c = A, r, mu, True
+        term.A, term.r, term.mu, term.has_c, term.rate = A, r, mu, True, rate
         return term
 
     @classmethod
-    def diagonal(cls, d: np.ndarray, c: np.ndarray | None = None, mu: float = 0.0) -> Objective:
-        """H = diag(d) + μI, d (nv,); c (nv,), None for c = 0."""
+    def diagonal(cls, d: np.ndarray, c: np.ndarray | None = None, mu: float = 0.0,
+                 rate: np.ndarray | None = None) -> Objective:
+        """H = diag(d) + μI, d (nv,); linear term c − dt·rate, c (nv,) and rate (nv,), None for 0."""
         term = cls.__new__(cls)
         term._H = term.A = term.r = None
-        term.d, term._c, term.mu, term.has_c = d, c, mu, c is not None
+        term.d, term._c, term.mu, term.has_c, term.rate = d, c, mu, c is not None, rate
         return term
 
     @property
@@ -135,16 +147,21 @@ def joint_weight_scale(weights: np.ndarray | None, nv: int, columns: np.ndarray,
 
 
 def selection_objective(nv: int, indices: np.ndarray, e: np.ndarray, weight: float | np.ndarray, gain: float,
-                        lm_damping: float) -> Objective:
+                        lm_damping: float, rate: np.ndarray | None = None) -> Objective:
     """The objective of a task whose Jacobian selects the joints ``indices`` (J = rows of I): JᵀWJ is
-    diagonal, so it is the diagonal ``Objective`` instead of the (k, nv) products of the generic formula."""
+    diagonal, so it is the diagonal ``Objective`` instead of the (k, nv) products of the generic formula;
+    ``rate`` (k,) is the target's ṙ (None for 0), the term's feed-forward W ṙ."""
     w = weight if np.ndim(weight) == 0 else np.asarray(weight)
     d = np.zeros(nv)
     c = np.zeros(nv)
     c[indices] = gain * w * e
     d[indices] = w
     mu = lm_damping * float(e @ (w * e)) if lm_damping > 0.0 else 0.0
-    return Objective.diagonal(d, c, mu)
+    feed_forward = None
+    if rate is not None:
+        feed_forward = np.zeros(nv)
+        feed_forward[indices] = w * rate
+    return Objective.diagonal(d, c, mu, feed_forward)
 
 
 def add_to_diagonal(H: np.ndarray, value: float) -> None:
@@ -226,6 +243,11 @@ class Task(ABC):
         unless the task saturates it."""
         return e
 
+    def target_rate(self, robot: RobotModel) -> np.ndarray | None:
+        """ṙ = −∂e/∂t (k,), the rate of change of the task's target in the error's coordinates (error unit/s;
+        module docstring), at the robot's current configuration; None for a target at rest (the default)."""
+        return None
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         """The task's term of the QP objective (see the module docstring)."""
         e, J = self.compute_error_and_jacobian(robot)
@@ -233,4 +255,5 @@ class Task(ABC):
         sw = np.sqrt(np.broadcast_to(self.weight, e.shape))
         sw_e = sw * e
         mu = self.lm_damping * float(sw_e @ sw_e) if self.lm_damping > 0.0 else 0.0
-        return Objective.least_squares(J * sw[:, None], self.gain * sw_e, mu)
+        rate = self.target_rate(robot)
+        return Objective.least_squares(J * sw[:, None], self.gain * sw_e, mu, None if rate is None else sw * rate)

@@ -5,6 +5,8 @@ The base is three joints of q: base_x, base_y (world slides, metres) and base_ya
 task's business.
 
 - Pose mode (``set_target``): e = [x − x*, y − y*, wrap(ψ − ψ*)] (3,), wrap to (−π, π]; J = I[base] (3, nv).
+  A moving pose target may carry its rate ṙ = (ẋ*, ẏ*, ψ̇*) (m/s, m/s, rad/s, world axes), the feed-forward of
+  ``wbc.tasks.base``.
 - Velocity mode (``set_velocity``): the pose task whose target is re-anchored every tick at the current base
   pose plus v*·dt, i.e. e = −v*·dt (3,) with the same J; with gain 1 the objective alone gives
   Δq_base = v*·dt. v* = (ẋ, ẏ, ψ̇) in world axes, or (forward, left, ψ̇) in base axes with ``frame='base'``.
@@ -55,11 +57,15 @@ class BaseTask(Task):
         self._J.setflags(write=False)
         self.mode: str | None = None
         self.pose_target = np.zeros(3)
+        self.pose_target_rate: np.ndarray | None = None  # (3,) of a moving pose target, None: at rest
         self.velocity_world = np.zeros(3)
 
-    def set_target(self, pose: np.ndarray) -> None:
-        """Pose mode: target (x, y, ψ) in the world, metres and radians."""
-        self.pose_target = finite_array(pose, (3,), f"{self.name}.target")
+    def set_target(self, pose: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Pose mode: target (x, y, ψ) in the world, metres and radians; ``velocity`` (3,) its rate (ẋ*, ẏ*, ψ̇*)
+        (m/s, m/s, rad/s, world axes; module docstring), held until the next ``set_target`` (None: at rest)."""
+        target = finite_array(pose, (3,), f"{self.name}.target")
+        rate = None if velocity is None else finite_array(velocity, (3,), f"{self.name}.velocity")
+        self.pose_target, self.pose_target_rate = target, rate
         self.mode = "pose"
 
     def set_target_from_configuration(self, robot: RobotModel) -> None:
@@ -98,9 +104,13 @@ class BaseTask(Task):
     def compute_jacobian(self, robot: RobotModel) -> np.ndarray:
         return self._J
 
+    def target_rate(self, robot: RobotModel) -> np.ndarray | None:
+        return self.pose_target_rate if self.mode == "pose" else None
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         e = self.saturated_error(self.compute_error(robot))
-        return selection_objective(self.nv, self.indices, e, self.weight, self.gain, self.lm_damping)
+        return selection_objective(self.nv, self.indices, e, self.weight, self.gain, self.lm_damping,
+                                   self.target_rate(robot))
 
     def saturated_error(self, e: np.ndarray) -> np.ndarray:
         saturate(e[:2], self.max_position_error)

@@ -11,6 +11,14 @@ so e = 0 at the target and, with the LWA Jacobian [J_v; J_ω] of the frame (6, n
                                                              its transpose is the left one, since the
                                                              world angular velocity perturbs R_err on the left)
 
+Feed-forward (``wbc.tasks.base``, method.md 10): a target moving with world twist ν* = [v*; ω*] (m/s, rad/s;
+ṗ* = v*, Ṙ* = [ω*]× R*) changes the error at ∂e/∂t = −ṙ with
+
+    ṙ_p = v*,    ṙ_R = Jlog₃(R_err) ω*                    (R_err = R R*ᵀ moves by −ω* on the right:
+                                                             Jlog₃ itself here, its transpose for the frame)
+
+the exact rate, = ω* at zero error.
+
 Position and rotation are decoupled and both live in world axes, so a zero orientation weight gives an exact
 position-only task and per-row weights act on world x, y, z.
 
@@ -56,6 +64,27 @@ def check_target(target: pin.SE3 | np.ndarray, rotation: np.ndarray | None, fiel
     return position, None if rotation is None else check_rotation(rotation, f"{field}.rotation")
 
 
+def check_twist(value: object, field: str) -> np.ndarray:
+    """A target twist (6,) [v; ω] from (3,) v (then ω = 0) or (6,), finite, or an ``InputError`` naming ``field``."""
+    try:
+        shape = np.shape(value)
+    except ValueError:  # a ragged sequence
+        shape = None
+    if shape not in ((3,), (6,)):
+        raise InputError(f"{field} = {value!r}: expected a (3,) velocity or a (6,) twist")
+    twist = finite_array(value, shape, field)
+    return twist if twist.size == 6 else np.concatenate((twist, np.zeros(3)))
+
+
+def pose_target_rate(J_log: np.ndarray | None, twist: np.ndarray, rows: slice) -> np.ndarray:
+    """ṙ (k,) over ``rows`` of a target moving with ``twist`` (6,) [v*; ω*] in the error's axes (module
+    docstring); ``J_log`` (3, 3) = Jlog₃(R_err), None when the rows have no rotation."""
+    if rows.stop == 3:
+        return twist[:3].copy()
+    r_R = np.dot(J_log, twist[3:])
+    return r_R if rows.start == 3 else np.concatenate((twist[:3], r_R))
+
+
 def pose_error_and_jacobian(R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
                             p_target: np.ndarray, rows: slice) -> tuple[np.ndarray, np.ndarray]:
     """The decoupled pose error of the module docstring and its Jacobian, in the axes of ``J`` (6, nv)."""
@@ -79,13 +108,14 @@ def saturated_pose_error(e: np.ndarray, rows: slice, limit: float) -> np.ndarray
 
 
 class PoseObjective:
-    """The QP term ‖√W (J_e Δq + gain·e)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
+    """The QP term ‖√W (J_e Δq + gain·e − dt·ṙ)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
 
     With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``), J_e = L·Ω·J where
     Ω (6, 6) optionally rotates J into those axes (``RelativeFrameTask``) and L = blkdiag(I₃, Jlog₃(R_err)ᵀ)
     (module docstring). One 6×6 row transform B = √W·L·Ω and one product give the rows Ã = B J (k, nv) of
     the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
-    ``max_position_error``, ``wbc.tasks.base.saturate``): the fewest NumPy calls per tick. The buffers
+    ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``):
+    the fewest NumPy calls per tick. The buffers
     belong to one task, so one instance per task.
     """
 
@@ -101,9 +131,11 @@ class PoseObjective:
         self._gain: float | None = None  # the gain ``_gain_sw`` was set from
 
     def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
-                 p_target: np.ndarray, rotation: np.ndarray | None = None) -> Objective:
+                 p_target: np.ndarray, rotation: np.ndarray | None = None, twist: np.ndarray | None = None
+                 ) -> Objective:
         """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω]; ``rotation``
-        (3, 3) is Ω's block (J's axes to the error's axes), None for the identity."""
+        (3, 3) is Ω's block (J's axes to the error's axes), None for the identity; ``twist`` (6,) the target's
+        twist in the error's axes, None at rest."""
         if task.weight is not self._weight or task.gain != self._gain:  # the weight or the gain was set
             self._set_weights(task)
         if self._position:
@@ -114,7 +146,8 @@ class PoseObjective:
         if self._orientation:
             R_err = np.dot(R, R_target.T)
             self._e_R[...] = pin.log3(R_err)
-            L = pin.Jlog3(R_err).T
+            J_log = pin.Jlog3(R_err)
+            L = J_log.T
             if rotation is not None:
                 L = np.dot(L, rotation)
             np.multiply(self._sw_R, L, out=self._B_R)
@@ -122,8 +155,11 @@ class PoseObjective:
         if task.lm_damping > 0.0:
             sw_e = self._sw * self._e_rows
             mu = task.lm_damping * float(np.dot(sw_e, sw_e))
+        rate = None
+        if twist is not None:
+            rate = self._sw * pose_target_rate(J_log if self._orientation else None, twist, self.rows)
         # fresh arrays: the term stays valid after this task's next evaluation
-        return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu)
+        return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu, rate)
 
     def __reduce__(self) -> tuple[type[PoseObjective], tuple[slice]]:
         # a copy or a pickle is a fresh instance: copied views would no longer view the copied buffers
@@ -195,19 +231,25 @@ class FrameTask(Task):
                          name)
         self.p_world_target: np.ndarray | None = None
         self.R_world_target: np.ndarray | None = None
+        self.twist_world_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, world axes; None: at rest
         self._objective = PoseObjective(self._rows)
         self._pose_data: pin.Data | None = None  # the kinematics data and frame whose placement ``_R``, ``_p`` view
         self._pose_frame: str | None = None
 
-    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
+    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
+                   velocity: np.ndarray | None = None) -> None:
         """Target as ``pin.SE3`` T_world_target, or a position (3,) with an optional rotation (3, 3).
 
         A position alone keeps the previous target rotation (needed only in 'pose'/'orientation' mode).
+        ``velocity``: the target's world twist, (3,) v (m/s) or (6,) [v; ω] (m/s, rad/s, world axes), the
+        feed-forward of the module docstring, held until the next ``set_target`` (None: at rest).
         """
         p, R = check_target(target, rotation, f"{self.name}.target")
+        twist = None if velocity is None else check_twist(velocity, f"{self.name}.velocity")
         self.p_world_target = p
         if R is not None:
             self.R_world_target = R
+        self.twist_world_target = twist
 
     def set_target_from_configuration(self, robot: RobotModel) -> None:
         """Target = the frame's current world pose (after ``robot.update``)."""
@@ -245,12 +287,20 @@ class FrameTask(Task):
     def saturated_error(self, e: np.ndarray) -> np.ndarray:
         return saturated_pose_error(e, self._rows, self.max_position_error)
 
+    def target_rate(self, robot: RobotModel) -> np.ndarray | None:
+        if self.twist_world_target is None:
+            return None
+        R_world_target = self._target()[1]
+        J_log = pin.Jlog3(self._pose(robot)[0] @ R_world_target.T) if self._rows.stop == 6 else None
+        return pose_target_rate(J_log, self.twist_world_target, self._rows)
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         p_world_target, R_world_target = self.p_world_target, self.R_world_target
         if p_world_target is None or R_world_target is None:  # not set, or a position target without rotation
             p_world_target, R_world_target = self._target()
         R, p = self._pose(robot)
-        return self._objective(self, R, p, robot.jacobian(self.frame), R_world_target, p_world_target)
+        return self._objective(self, R, p, robot.jacobian(self.frame), R_world_target, p_world_target,
+                               twist=self.twist_world_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]

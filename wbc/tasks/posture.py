@@ -7,6 +7,11 @@ slides and hinges (nq = nv), so q − q* is the configuration difference (mink's
 
 A target beyond a joint's limits is taken at the limit (the nearest reachable posture), and the error of a
 selected unbounded joint enters the QP saturated at ``MAX_POSITION_ERROR`` per joint (``wbc.tasks.base``).
+
+Feed-forward (``wbc.tasks.base``): the reference of a planned trajectory q*(t) may carry its joint velocity
+q̇* (nv,), ṙ = q̇*[S], so the diagonal term's linear part is gain·W(q − q*) − dt·W q̇*. Where the target is
+clipped at a limit (at or beyond it) and q̇* points out of the limits, that joint's q̇* is taken as 0: the
+feed-forward never pushes through a limit that the clipped target sits on.
 """
 
 from __future__ import annotations
@@ -52,13 +57,20 @@ class PostureTask(Task):
         self._unbounded = self.indices[~bounded[self.indices]]  # q indices (nv,)
         self._unbounded_rows = np.flatnonzero(~bounded[self.indices])  # their rows of the error (k,)
         self.q_target = robot.q_home.copy()
+        self.velocity_target: np.ndarray | None = None  # q̇* (nv,), outward entries at a clipped limit zeroed
         if target is not None:
             self.set_target(target)
 
-    def set_target(self, q_target: np.ndarray) -> None:
-        """Reference configuration, shape (nq,) (only the selected entries matter), clipped into the limits."""
+    def set_target(self, q_target: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Reference configuration, shape (nq,) (only the selected entries matter), clipped into the limits;
+        ``velocity`` (nv,) its joint velocity q̇* (rad/s, m/s; module docstring), held until the next
+        ``set_target`` (None: at rest)."""
         target = finite_array(q_target, (self.nv,), f"{self.name}.target")
+        if velocity is not None:
+            velocity = finite_array(velocity, (self.nv,), f"{self.name}.velocity")
+            velocity[((target <= self._q_min) & (velocity < 0.0)) | ((target >= self._q_max) & (velocity > 0.0))] = 0.0
         self.q_target = np.minimum(np.maximum(target, self._q_min), self._q_max)
+        self.velocity_target = velocity
 
     def set_target_from_configuration(self, robot: RobotModel) -> None:
         """Reference = the robot's current configuration."""
@@ -77,9 +89,12 @@ class PostureTask(Task):
             e[rows] = np.clip(e[rows], -MAX_POSITION_ERROR, MAX_POSITION_ERROR)
         return e
 
+    def target_rate(self, robot: RobotModel) -> np.ndarray | None:
+        return None if self.velocity_target is None else self.velocity_target[self.indices]
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         # The diagonal term: d = W on S (0 elsewhere) and c = gain·W·e, taken as gain·d ∘ (q − q*) over all
-        # joints (the unselected entries are 0·finite), built once per weight and gain.
+        # joints (the unselected entries are 0·finite), built once per weight and gain; rate d ∘ q̇*.
         if self._d_of is not self.weight or self._gain_d_of != self.gain:
             d = np.zeros(self.nv)
             d[self.indices] = self.weight
@@ -91,4 +106,5 @@ class PostureTask(Task):
             c[self._unbounded] = self.saturated_error(c[self.indices])[self._unbounded_rows]
         mu = self.lm_damping * float(np.dot(c, self._d * c)) if self.lm_damping > 0.0 else 0.0
         np.multiply(self._gain_d, c, out=c)
-        return Objective.diagonal(self._d, c, mu)
+        rate = None if self.velocity_target is None else self._d * self.velocity_target
+        return Objective.diagonal(self._d, c, mu, rate)

@@ -11,6 +11,10 @@ cached LWA Jacobians in the Jamisola–Roberts form J_rel = Ω(J_R − Ψ(r)J_L)
 R = R_world_left; then ∂e_p/∂q = J_rel,v and ∂e_R/∂q = Jlog₃(R_err)ᵀ J_rel,ω (as in ``wbc.tasks.frame``).
 The columns of the shared torso joints vanish identically (method.md 1).
 
+Feed-forward (``wbc.tasks.base``): a moving target has the relative twist ν* = [v*; ω*] in left-hand axes
+(ṗ_left_target = v*, Ṙ_left_target = [ω*]× R_left_target, the convention of J_rel), and ṙ = [v*; Jlog₃(R_err) ω*]
+as in ``wbc.tasks.frame``.
+
 Mapping to mink's ``RelativeFrameTask(frame=right hand, root=left hand)``: mink uses
 e_mink = log₆(T_target⁻¹ T_left_right) with J_mink = Jlog₆(·)(J^b_R − Ad(T_left_right⁻¹) J^b_L) — note the
 sign is opposite to mink's FrameTask. Exactly, e_mink = +log₆(SE3(R*ᵀ exp₃(e_R) R*, R*ᵀ e_p)).
@@ -27,8 +31,10 @@ from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit
 from wbc.tasks.frame import (
     PoseObjective,
     check_target,
+    check_twist,
     pose_error_and_jacobian,
     pose_rows,
+    pose_target_rate,
     row_weights,
     saturated_pose_error,
 )
@@ -59,17 +65,25 @@ class RelativeFrameTask(Task):
                          name)
         self.p_left_target: np.ndarray | None = None
         self.R_left_target: np.ndarray | None = None
+        self.twist_left_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, root axes; None: at rest
         self._objective = PoseObjective(self._rows)
         self._poses_data: pin.Data | None = None  # the kinematics data, root and frame whose placements ``_poses`` view
         self._poses_root: str | None = None
         self._poses_frame: str | None = None
 
-    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None) -> None:
-        """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes."""
+    def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
+                   velocity: np.ndarray | None = None) -> None:
+        """Target T_left_target as ``pin.SE3``, or a position (3,) (+ rotation (3, 3)) in root axes.
+
+        ``velocity``: the target's relative twist, (3,) v (m/s) or (6,) [v; ω] (m/s, rad/s) in root axes (module
+        docstring), held until the next ``set_target`` (None: at rest).
+        """
         p, R = check_target(target, rotation, f"{self.name}.target")
+        twist = None if velocity is None else check_twist(velocity, f"{self.name}.velocity")
         self.p_left_target = p
         if R is not None:
             self.R_left_target = R
+        self.twist_left_target = twist
 
     def set_target_from_configuration(self, robot: RobotModel) -> None:
         """Target = the current relative pose (hold what the hands grasp)."""
@@ -121,6 +135,16 @@ class RelativeFrameTask(Task):
     def saturated_error(self, e: np.ndarray) -> np.ndarray:
         return saturated_pose_error(e, self._rows, self.max_position_error)
 
+    def target_rate(self, robot: RobotModel) -> np.ndarray | None:
+        if self.twist_left_target is None:
+            return None
+        R_left_target = self._check_target()
+        J_log = None
+        if self._rows.stop == 6:
+            R_world_left, _, R_world_right, _ = self._poses(robot)
+            J_log = pin.Jlog3(R_world_left.T @ R_world_right @ R_left_target.T)
+        return pose_target_rate(J_log, self.twist_left_target, self._rows)
+
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         R_left_target = self.R_left_target
         if R_left_target is None or self.p_left_target is None:  # not set, or a position target without rotation
@@ -134,7 +158,7 @@ class RelativeFrameTask(Task):
         D = robot.jacobian(self.frame) - J_left
         D[:3] += np.dot(pin.skew(r_world), J_left[3:])
         return self._objective(self, R_left_right, np.dot(R_left_world, r_world), D, R_left_target,
-                               self.p_left_target, rotation=R_left_world)
+                               self.p_left_target, rotation=R_left_world, twist=self.twist_left_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
