@@ -20,11 +20,12 @@ as weighted secondary residuals so the search lands on a configuration whose maj
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from wbc.analysis.hessian import kinematic_hessian
+from wbc.analysis.hessian import ChainHessian
 from wbc.analysis.similarity import alignment_error, elongation_share, major_axis
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
@@ -34,22 +35,41 @@ from wbc.robot import Chain, RobotModel
 SEARCH_GAP_FLOOR = 1e-3
 
 
-@dataclass(frozen=True)
 class HandEvaluation:
-    """All quantities of the module docstring at one x (m,): ``position`` (3,), ``J_v`` (3, m), ``S`` (plain
-    similarity index, method.md 7), ``e`` and ``de`` (m,), ``rho`` and ``drho`` (m,), ``anisotropy`` λ₂/λ₁,
-    ``clearance`` (P,) and ``dclearance`` (P, m) (empty without a scene)."""
+    """The quantities of the module docstring at one x (m,), each computed on first access: ``position`` (3,),
+    ``J_v`` (3, m); with an axis ``S`` (plain similarity index, method.md 7), ``anisotropy`` λ₂/λ₁, ``e`` and
+    ``de`` (m,), ``rho`` and ``drho`` (m,); with a scene ``clearance`` (P,) and ``dclearance`` (P, m)."""
 
-    position: np.ndarray
-    J_v: np.ndarray
-    S: float
-    e: float
-    de: np.ndarray
-    rho: float
-    drho: np.ndarray
-    anisotropy: float
-    clearance: np.ndarray
-    dclearance: np.ndarray
+    def __init__(self, problem: HandProblem, q: np.ndarray) -> None:
+        robot = problem.robot
+        robot.update(q)
+        J = robot.jacobian(problem.frame)[:, problem.columns]
+        self.position, self.J, self.J_v = robot.position(problem.frame), J, J[:3]
+        self._problem = problem
+        if problem.scene is not None:  # now: the scene reads the robot's kinematics of this q
+            query = problem.scene.query_current()
+            self.clearance = np.minimum(query.distance, problem.scene.cutoff) - problem.d_min
+            self.dclearance = query.jacobian[:, problem.columns]
+        else:
+            self.clearance, self.dclearance = np.zeros(0), np.zeros((0, problem.columns.size))
+
+    @cached_property
+    def _alignment(self) -> tuple[float, np.ndarray, float, np.ndarray, float, float]:
+        theta = self._problem.theta
+        if theta is None:
+            raise InputError("axis: not set (call HandProblem.set_axis)")
+        H_v = self._problem.hessian(self.J)[:, :3]
+        e, de = alignment_error(self.J_v, H_v, theta, SEARCH_GAP_FLOOR)
+        rho, drho = elongation_share(self.J_v, H_v, theta)
+        axis = major_axis(self.J_v, theta)
+        return e, de, rho, drho, float(min(1.0, abs(axis.direction @ theta))), axis.anisotropy
+
+    e = property(lambda self: self._alignment[0])
+    de = property(lambda self: self._alignment[1])
+    rho = property(lambda self: self._alignment[2])
+    drho = property(lambda self: self._alignment[3])
+    S = property(lambda self: self._alignment[4])
+    anisotropy = property(lambda self: self._alignment[5])
 
 
 class HandProblem:
@@ -61,17 +81,19 @@ class HandProblem:
         q_fixed: the full configuration (nq,) whose other entries stay fixed.
         scene: a ``wbc.obstacles.Scene`` (obstacles and self-collision pairs) or None.
         d_min: the clearance every pair must keep, m.
+        limit_margin: the distance the search keeps from each joint limit (rad).
     """
 
     def __init__(self, robot: RobotModel, side: str, q_fixed: np.ndarray, chain: Chain | str = Chain.HIP_ARM,
-                 scene: object | None = None, d_min: float = 0.02) -> None:
+                 scene: object | None = None, d_min: float = 0.02, limit_margin: float = 0.0) -> None:
         self.robot, self.side, self.scene, self.d_min = robot, side, scene, float(d_min)
         self.frame = robot.hand_frame(side)
         self.columns = robot.chain_indices(side, chain)
         self.q_fixed = robot.check_q(q_fixed, "q_fixed").copy()
-        self.lower = robot.limits.q_min[self.columns]
-        self.upper = robot.limits.q_max[self.columns]
+        self.lower = robot.limits.q_min[self.columns] + limit_margin
+        self.upper = robot.limits.q_max[self.columns] - limit_margin
         self.theta: np.ndarray | None = None
+        self.hessian = ChainHessian(self.columns, self.columns)  # ∂J/∂x over the chain (method.md 8)
         self._key: bytes | None = None
         self._value: HandEvaluation | None = None
 
@@ -103,29 +125,9 @@ class HandProblem:
         key = x.tobytes()
         if key == self._key and self._value is not None:
             return self._value
-        q = self.q(x)
-        robot = self.robot
-        robot.update(q)
-        J_v = robot.jacobian(self.frame)[:3, self.columns]
-        position = robot.position(self.frame)
-        m = self.columns.size
-        S = e = rho = anisotropy = 0.0
-        de = drho = np.zeros(m)
-        if self.theta is not None:
-            H_v = kinematic_hessian(robot.jacobian(self.frame)[:, self.columns])[:, :3]
-            e, de = alignment_error(J_v, H_v, self.theta, SEARCH_GAP_FLOOR)
-            rho, drho = elongation_share(J_v, H_v, self.theta)
-            axis = major_axis(J_v, self.theta)
-            S, anisotropy = float(min(1.0, abs(axis.direction @ self.theta))), axis.anisotropy
-        clearance, dclearance = np.zeros(0), np.zeros((0, m))
-        if self.scene is not None:
-            query = self.scene.query_current()
-            cutoff = self.scene.cutoff
-            clearance = np.minimum(query.distance, cutoff) - self.d_min
-            dclearance = query.jacobian[:, self.columns]
-        self._key = key
-        self._value = HandEvaluation(position, J_v.copy(), S, e, de, rho, drho, anisotropy, clearance, dclearance)
-        return self._value
+        value = HandEvaluation(self, self.q(x))
+        self._key, self._value = key, value
+        return value
 
 
 @dataclass(frozen=True)
@@ -181,4 +183,4 @@ def solve_ik(problem: HandProblem, p_target: np.ndarray, x_seed: np.ndarray, axi
     ev = problem.evaluate(result.x)
     error = float(np.linalg.norm(ev.position - p_target))
     clearance = float(ev.clearance.min()) if ev.clearance.size else float("inf")
-    return IKSolution(problem.q(result.x), error, ev.S, clearance, error <= tolerance and clearance >= 0.0)
+    return IKSolution(problem.q(result.x), error, ev.S if problem.theta is not None else 0.0, clearance, error <= tolerance and clearance >= 0.0)
