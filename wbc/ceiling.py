@@ -80,11 +80,11 @@ def maximise_similarity(problem: HandProblem, p_target: np.ndarray, x0: np.ndarr
     return Optimum(x, ev.S, ev.anisotropy, ev.rho)
 
 
-def distinct(optima: list[Optimum]) -> tuple[Optimum, ...]:
-    """The optima best first, one per cluster of ``SAME_OPTIMUM``."""
+def distinct(optima: list[Optimum], tolerance: float = SAME_OPTIMUM) -> tuple[Optimum, ...]:
+    """The optima best first, one per cluster of ``tolerance`` (rad, max-norm)."""
     kept: list[Optimum] = []
     for opt in sorted(optima, key=lambda o: -o.S):
-        if all(np.abs(opt.x - k.x).max() > SAME_OPTIMUM for k in kept):
+        if all(np.abs(opt.x - k.x).max() > tolerance for k in kept):
             kept.append(opt)
     return tuple(kept)
 

@@ -19,6 +19,7 @@ as weighted secondary residuals so the search lands on a configuration whose maj
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -53,23 +54,36 @@ class HandEvaluation:
         else:
             self.clearance, self.dclearance = np.zeros(0), np.zeros((0, problem.columns.size))
 
-    @cached_property
-    def _alignment(self) -> tuple[float, np.ndarray, float, np.ndarray, float, float]:
-        theta = self._problem.theta
-        if theta is None:
+    def _theta(self) -> np.ndarray:
+        if self._problem.theta is None:
             raise InputError("axis: not set (call HandProblem.set_axis)")
-        H_v = self._problem.hessian(self.J)[:, :3]
-        e, de = alignment_error(self.J_v, H_v, theta, SEARCH_GAP_FLOOR)
-        rho, drho = elongation_share(self.J_v, H_v, theta)
-        axis = major_axis(self.J_v, theta)
-        return e, de, rho, drho, float(min(1.0, abs(axis.direction @ theta))), axis.anisotropy
+        return self._problem.theta
+
+    @cached_property
+    def _H_v(self) -> np.ndarray:
+        return self._problem.hessian(self.J)[:, :3]
+
+    @cached_property
+    def _alignment(self) -> tuple[float, np.ndarray]:
+        return alignment_error(self.J_v, self._H_v, self._theta(), SEARCH_GAP_FLOOR)
+
+    @cached_property
+    def _elongation(self) -> tuple[float, np.ndarray]:
+        return elongation_share(self.J_v, self._H_v, self._theta())
 
     e = property(lambda self: self._alignment[0])
     de = property(lambda self: self._alignment[1])
-    rho = property(lambda self: self._alignment[2])
-    drho = property(lambda self: self._alignment[3])
-    S = property(lambda self: self._alignment[4])
-    anisotropy = property(lambda self: self._alignment[5])
+    rho = property(lambda self: self._elongation[0])
+    drho = property(lambda self: self._elongation[1])
+
+    @property
+    def S(self) -> float:
+        """|θ̂ᵀv₁| = √(1 − e)."""
+        return math.sqrt(max(1.0 - self.e, 0.0))
+
+    @cached_property
+    def anisotropy(self) -> float:
+        return major_axis(self.J_v).anisotropy
 
 
 class HandProblem:
@@ -183,4 +197,5 @@ def solve_ik(problem: HandProblem, p_target: np.ndarray, x_seed: np.ndarray, axi
     ev = problem.evaluate(result.x)
     error = float(np.linalg.norm(ev.position - p_target))
     clearance = float(ev.clearance.min()) if ev.clearance.size else float("inf")
-    return IKSolution(problem.q(result.x), error, ev.S if problem.theta is not None else 0.0, clearance, error <= tolerance and clearance >= 0.0)
+    S = ev.S if problem.theta is not None else 0.0
+    return IKSolution(problem.q(result.x), error, S, clearance, error <= tolerance and clearance >= 0.0)

@@ -31,9 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.interpolate import CubicSpline, make_smoothing_spline
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis
@@ -43,11 +41,16 @@ from wbc.fields import parse_json, read_text
 from wbc.ik import HandProblem
 from wbc.robot import Chain, RobotModel
 
+# Bisections of the smoothing spline's λ (``smooth_sequence``): 1.5 decades of λ per step down to ~0.01 decade.
+SMOOTHING_BISECTIONS = 12
+# Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
+# in the smoothing spline's fit (the interior knots weigh 1): the plan starts and ends at rest.
+REST_KNOTS, REST_WEIGHT = 3, 1e3
+# Candidates closer than this (rad, max-norm) are one: far below a knot step's joint reach, so merging two
+# never breaks a sequence within reach.
+SAME_CANDIDATE = 1e-4
 # Joint steps within this fraction over their budget count as within reach (the continuations end on their box).
 REACH_TOLERANCE = 1e-6
-# The smoothing's weight of a limit's relative excess, against a position residual in mm: 10 % over a limit
-# costs as much as 10 mm off the path.
-HINGE = 100.0
 
 
 @dataclass(frozen=True)
@@ -56,12 +59,12 @@ class PlannerConfig:
 
     knot_spacing: s, the longest time between knots. max_axis_turn: rad, the largest turn of the desired axis
     between knots. min_knot_spacing: s. velocity_share, acceleration_share: the fractions of the joints'
-    velocity and acceleration limits the plan may use (the rest is the tracker's, to correct errors).
+    velocity limits the plan may use between knots and of their acceleration limits the smoothed plan may use
+    (the rest is the tracker's, to correct errors).
     limit_margin: rad kept from every joint limit. clearance: m every collision pair keeps. random_starts,
     restart_every, keep: the configuration search per knot (``wbc.ceiling.static_ceiling``); tracks: the
-    candidates kept per knot after the continuations (``candidate_layers``). axis_weight:
-    weight of the alignment error against a position residual in mm. acceleration_weight: of the joints'
-    acceleration (rad/s²) in the smoothing. seed: of the random starts.
+    candidates kept per knot after the continuations (``candidate_layers``). seed: of the random
+    starts.
     """
 
     knot_spacing: float = 0.1
@@ -75,8 +78,6 @@ class PlannerConfig:
     restart_every: int = 10
     keep: int = 4
     tracks: int = 8
-    axis_weight: float = 3.0
-    acceleration_weight: float = 1e-3
     seed: int = 0
 
 
@@ -229,7 +230,7 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
             step = speed * dt[k - 1]
             found += [opt for seed in forward[-1]
                       if (opt := maximise_similarity(problem, positions[k], seed.x, step)) is not None]
-        found = list(distinct(found))
+        found = list(distinct(found, SAME_CANDIDATE))
         all_cost = _path_cost(found, forward[-1] if k else [], cost, speed * dt[k - 1] if k else speed)
         best = np.argsort(all_cost, kind="stable")[:tracks]
         forward.append([found[i] for i in best])
@@ -241,10 +242,10 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
         step = speed * dt[k]
         later = list(layers[0])
         found = distinct([opt for seed in later if (opt := maximise_similarity(problem, positions[k], seed.x, step))
-                          is not None])
+                          is not None], SAME_CANDIDATE)
         found_cost = _path_cost(list(found), later, cost, step)
         best = [found[i] for i in np.argsort(found_cost, kind="stable")[:tracks]]
-        layer = list(distinct([*forward[k], *best]))
+        layer = list(distinct([*forward[k], *best], SAME_CANDIDATE))
         cost = _path_cost(layer, later, cost, step)
         layers.insert(0, tuple(layer))
     return layers
@@ -282,109 +283,45 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np
     return xs, int(over.any(axis=1).sum())
 
 
-def _smooth(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
-            speed: np.ndarray, accel: np.ndarray, config: PlannerConfig) -> np.ndarray:
-    """The trajectory optimisation of the module docstring from the knots' sequence xs (K, m); returns (K, m).
-
-    Residuals, per knot k: 1e3·(p(x_k) − p_k) (mm), axis_weight·e_k, 10·max(−clearance_k, 0) (cm); per
-    joint and step: 100·max(|Δx|/Δt − v, 0)/v and 100·max(|second difference| − a, 0)/a, and
-    acceleration_weight·(second difference) (rad/s²). The first and last knots are at rest (the spline is
-    clamped), so their velocity rows include the rest state.
-    """
-    K, m = xs.shape
-    h = np.diff(t)
-    n_pos, n_axis, n_clear = 3 * K, K, K
-    n_vel = (K - 1) * m
-    n_acc = K * m
-    problem_has_scene = problem.scene is not None
-
-    # the second divided difference at each knot with the clamped ends (a virtual rest knot mirrored):
-    # a_k = 2[(x_{k+1} − x_k)/h_k − (x_k − x_{k−1})/h_{k−1}]/(h_k + h_{k−1}), and at the ends 2(x_1 − x_0)/h_0²
-    def second_difference_matrix() -> coo_matrix:
-        rows, cols, vals = [], [], []
-        for k in range(K):
-            if k == 0 or k == K - 1:
-                j, hk = (1, h[0]) if k == 0 else (K - 2, h[-1])
-                rows += [k, k]
-                cols += [k, j]
-                vals += [-2.0 / hk**2, 2.0 / hk**2]
-            else:
-                a, b = h[k - 1], h[k]
-                rows += [k, k, k]
-                cols += [k - 1, k, k + 1]
-                vals += [2.0 / (a * (a + b)), -2.0 / (a * b), 2.0 / (b * (a + b))]
-        return coo_matrix((vals, (rows, cols)), shape=(K, K)).tocsr()
-
-    D2 = second_difference_matrix()
-
-    def unpack(z: np.ndarray) -> np.ndarray:
-        return z.reshape(K, m)
-
-    def residual(z: np.ndarray) -> np.ndarray:
-        x = unpack(z)
-        pos, ax, cl = np.empty((K, 3)), np.empty(K), np.zeros(K)
-        for k in range(K):
-            problem.set_axis(axes[k])
-            ev = problem.evaluate(x[k])
-            pos[k] = 1e3 * (ev.position - positions[k])
-            ax[k] = config.axis_weight * ev.e
-            if problem_has_scene and ev.clearance.size:
-                cl[k] = 10.0 * max(-float(ev.clearance.min()), 0.0) * 100.0
-        vel = np.diff(x, axis=0) / h[:, None]
-        acc = D2 @ x
-        return np.concatenate((pos.ravel(), ax, cl,
-                               (HINGE * np.maximum(np.abs(vel) - speed, 0.0) / speed).ravel(),
-                               (HINGE * np.maximum(np.abs(acc) - accel, 0.0) / accel).ravel(),
-                               (config.acceleration_weight * acc).ravel()))
-
-    def jacobian(z: np.ndarray) -> coo_matrix:
-        x = unpack(z)
-        rows, cols, vals = [], [], []
-
-        def block(r0: np.ndarray, c0: np.ndarray, v: np.ndarray) -> None:
-            rows.append(r0.ravel())
-            cols.append(c0.ravel())
-            vals.append(v.ravel())
-
-        jm = np.arange(m)
-        for k in range(K):
-            problem.set_axis(axes[k])
-            ev = problem.evaluate(x[k])
-            c = k * m + jm
-            block(np.repeat(3 * k + np.arange(3), m), np.tile(c, 3), 1e3 * ev.J_v)
-            block(np.full(m, n_pos + k), c, config.axis_weight * ev.de)
-            if problem_has_scene and ev.clearance.size and ev.clearance.min() < 0.0:
-                i = int(np.argmin(ev.clearance))
-                block(np.full(m, n_pos + n_axis + k), c, -1e3 * ev.dclearance[i])
-        base = n_pos + n_axis + n_clear
-        vel = np.diff(x, axis=0) / h[:, None]
-        active = np.abs(vel) > speed
-        g = HINGE * np.sign(vel) * active / (speed * h[:, None])  # (K-1, m)
-        r = base + np.arange(n_vel).reshape(K - 1, m)
-        kk = np.arange(K - 1)[:, None] * m + jm[None, :]
-        block(r, kk + m, g)
-        block(r, kk, -g)
-        base += n_vel
-        acc = D2 @ x
-        active = (np.abs(acc) > accel)
-        D2c = D2.tocoo()
-        for scale in ("hinge", "cost"):
-            for ri, ci, vi in zip(D2c.row, D2c.col, D2c.data, strict=True):
-                if scale == "hinge":
-                    w = HINGE * np.sign(acc[ri]) * active[ri] / accel * vi
+def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray) -> np.ndarray:
+    """The knots' sequence xs (K, m) at times t (K,) smoothed joint by joint into the acceleration limits
+    (m,): scipy's smoothing spline of each joint with the least smoothing λ whose second derivative stays
+    within the limit on ``t_dense`` (bisection on log λ); returns the smoothed joints on t_dense (N, m).
+    The sequence is extended at rest by ``REST_KNOTS`` knots at each end, so the plan starts and ends at
+    rest (the path does)."""
+    h = float(np.median(np.diff(t)))
+    pad = h * np.arange(1, REST_KNOTS + 1)
+    t_ext = np.concatenate((t[0] - pad[::-1], t, t[-1] + pad))
+    x_ext = np.concatenate((np.repeat(xs[:1], REST_KNOTS, axis=0), xs, np.repeat(xs[-1:], REST_KNOTS, axis=0)))
+    w = np.concatenate((np.full(REST_KNOTS, REST_WEIGHT), np.ones(t.size), np.full(REST_KNOTS, REST_WEIGHT)))
+    out = np.empty((t_dense.size, xs.shape[1]))
+    for j in range(xs.shape[1]):
+        spline = CubicSpline(t_ext, x_ext[:, j])
+        if np.abs(spline(t_dense, 2)).max() > acceleration[j]:
+            lo, hi = -12.0, 3.0  # log10 λ
+            spline = make_smoothing_spline(t_ext, x_ext[:, j], w, lam=10.0**hi)
+            for _ in range(SMOOTHING_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                trial = make_smoothing_spline(t_ext, x_ext[:, j], w, lam=10.0**mid)
+                if np.abs(trial(t_dense, 2)).max() > acceleration[j]:
+                    lo = mid
                 else:
-                    w = config.acceleration_weight * vi * np.ones(m)
-                block(base + ri * m + jm, ci * m + jm, w)
-            base += n_acc
-        return coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(base, K * m)).tocsr()
+                    hi, spline = mid, trial
+        out[:, j] = spline(t_dense)
+    return out
 
-    lo = np.tile(problem.lower, K)
-    hi = np.tile(problem.upper, K)
-    z0 = np.clip(xs.ravel(), lo, hi)
-    result = least_squares(residual, z0, jac=jacobian, bounds=(lo, hi), method="trf", tr_solver="lsmr",
-                           x_scale=1.0, max_nfev=60, ftol=1e-8, xtol=1e-10, gtol=1e-8)
-    return unpack(result.x).copy()
+
+def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray, steps: int = 5) -> np.ndarray:
+    """Each configuration xs (N, m) moved onto its hand position (N, 3) by ``steps`` minimum-norm Gauss–Newton
+    steps Δx = J_v⁺(p − p(x)) (``np.linalg.lstsq``): the smallest joint motion that closes the position error,
+    so the null-space choice, and with it S, is kept; clipped into the problem's joint box. Returns (N, m)."""
+    out = np.array(xs, dtype=float)
+    for x, p in zip(out, positions, strict=True):
+        for _ in range(steps):
+            ev = problem.evaluate(x)
+            x += np.linalg.lstsq(ev.J_v, p - ev.position, rcond=None)[0]
+            np.clip(x, problem.lower, problem.upper, out=x)
+    return out
 
 
 def plan_path(robot: RobotModel, side: str, t: np.ndarray, positions: np.ndarray, axes: np.ndarray,
@@ -409,24 +346,23 @@ def plan_path(robot: RobotModel, side: str, t: np.ndarray, positions: np.ndarray
                              f"configuration puts the {side} hand there within the joint limits and clearances")
     lim = robot.limits
     speed = config.velocity_share * lim.velocity[problem.columns]
-    accel = config.acceleration_share * lim.acceleration[problem.columns]
     h = np.diff(t[knots])
     layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, h, speed, config.tracks)
     xs, over_budget = choose_sequence(layers, h, speed, problem.x(q_start))
-    t_dp = time.perf_counter()
-    xs = _smooth(problem, t[knots], positions[knots], axes[knots], xs, speed, accel, config)
-    spline = CubicSpline(t[knots], xs, bc_type="clamped")
-    x_dense, dx_dense = spline(t), spline(t, 1)
-    x_dense = np.clip(x_dense, robot.limits.q_min[problem.columns], robot.limits.q_max[problem.columns])
+    accel = config.acceleration_share * lim.acceleration[problem.columns]
+    x_smooth = smooth_sequence(t[knots], xs, accel, t)
+    x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
+    dense = CubicSpline(t, x_dense)
     q = np.repeat(problem.q_fixed[None, :], t.size, axis=0)
     dq = np.zeros_like(q)
-    q[:, problem.columns], dq[:, problem.columns] = x_dense, dx_dense
+    q[:, problem.columns], dq[:, problem.columns] = x_dense, dense(t, 1)
     plan = measure(robot, side, t, q, dq, positions, axes, scene, chain)
     plan.t_ceiling, plan.s_ceiling = t[knots], ceiling.s_ceiling
     plan.planning_time_s = time.perf_counter() - start
+    ddq = dense(t, 2)
     plan.info = {"knots": int(knots.size), "over_budget_steps": over_budget,
-                 "sequence_s_p05": float(np.percentile([layers[k][0].S for k in range(len(layers))], 5)),
-                 "smoothing_time_s": time.perf_counter() - t_dp}
+                 "max_velocity_ratio": float((np.abs(dq[:, problem.columns]) / lim.velocity[problem.columns]).max()),
+                 "max_acceleration_ratio": float((np.abs(ddq) / lim.acceleration[problem.columns]).max())}
     return plan
 
 
