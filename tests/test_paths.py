@@ -186,6 +186,18 @@ def test_load_resamples_dense_samples(tmp_path):
     assert np.allclose(p.axis[5:-5], expected[5:-5] / 0.05, atol=1e-3)  # the tangent
 
 
+def test_a_path_that_turns_back_keeps_the_axis_sign(tmp_path):
+    # out along x and back: the tangent reverses, the axis (which has no sign) must not flip
+    t = np.linspace(0.0, 2.0, 21)
+    x = 0.4 + 0.05 * np.sin(np.pi * t)
+    file = tmp_path / "back.json"
+    file.write_text(json.dumps({"t": t.tolist(), "position": np.column_stack((x, 0.2 + 0 * t, 1 + 0 * t)).tolist()}))
+    p = load_path(file)
+    assert np.sum(p.velocity[1:] * p.velocity[:-1], axis=1).min() < 0.0  # the motion does turn back
+    assert np.allclose(p.axis, p.axis[0]) and abs(p.axis[0][0]) == pytest.approx(1.0)
+    assert np.abs(p.axis_rate).max() < 1e-9
+
+
 def test_load_waypoint_json(tmp_path):
     file = tmp_path / "way.json"
     file.write_text(json.dumps({"waypoints": TURNS.tolist(), "speed": 0.08, "blend_radius": 0.03}))
