@@ -338,3 +338,10 @@ def test_random_paths_are_deterministic_reachable_and_in_the_workspace(robot):
         robot.update(q)
         assert np.linalg.norm(robot.position(frame) - p.position[i]) <= 1e-3
     robot.update(robot.q_home)
+
+
+def test_random_path_with_a_scene_keeps_the_clearance(robot, table_scene):
+    p, reach = random_path(robot, "left", seed=0, n_waypoints=3, scene=table_scene, d_min=0.02)
+    assert min(table_scene.pair_distances(q).min() for q in reach.q) >= 0.02
+    assert reach.index[-1] == p.t.size - 1
+    robot.update(robot.q_home)

@@ -693,7 +693,7 @@ def random_path(robot: RobotModel, side: str, seed: int, n_waypoints: int = 4, s
             p = robot.position(frame).copy()
             hop = np.linalg.norm(p - points[-1]) if points else step[0]
             if (np.all((box[:, 0] <= p) & (p <= box[:, 1])) and step[0] <= hop <= step[1]
-                    and (scene is None or scene.pair_distances(q).min() >= d_min)):
+                    and (scene is None or np.min(scene.pair_distances(q), initial=np.inf) >= d_min)):
                 if not points:
                     q_start = q
                 points.append(p)
