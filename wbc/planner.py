@@ -39,6 +39,7 @@ from wbc.ceiling import Ceiling, Optimum, distinct, maximise_similarity, static_
 from wbc.errors import ConfigError, InputError
 from wbc.fields import parse_json, read_text
 from wbc.ik import HandProblem
+from wbc.paths import PathSamples
 from wbc.robot import Chain, RobotModel
 
 # Bisections of the smoothing spline's λ (``smooth_sequence``): 1.5 decades of λ per step down to ~0.01 decade.
@@ -324,10 +325,9 @@ def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray,
     return out
 
 
-def plan_path(robot: RobotModel, side: str, t: np.ndarray, positions: np.ndarray, axes: np.ndarray,
-              q_start: np.ndarray, scene: Any | None = None, config: PlannerConfig | None = None,
-              chain: Chain | str = Chain.HIP_ARM) -> Plan:
-    """Plan the hand ``side`` along the samples t (N,), positions (N, 3), axes (N, 3) (module docstring).
+def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarray, scene: Any | None = None,
+              config: PlannerConfig | None = None, chain: Chain | str = Chain.HIP_ARM) -> Plan:
+    """Plan the hand ``side`` along ``path`` (its samples' times, positions and desired axes; module docstring).
 
     ``q_start`` (nq,) gives the fixed joints (base, neck, other arm) and the start the first knot is drawn to;
     ``scene`` (``wbc.obstacles.Scene``) the obstacles and self-collision pairs to keep ``config.clearance``
@@ -335,7 +335,7 @@ def plan_path(robot: RobotModel, side: str, t: np.ndarray, positions: np.ndarray
     """
     config = config or PlannerConfig()
     start = time.perf_counter()
-    t, positions, axes = (np.asarray(a, dtype=float) for a in (t, positions, axes))
+    t, positions, axes = path.t, path.position, path.axis
     problem = HandProblem(robot, side, q_start, chain, scene, config.clearance, config.limit_margin)
     knots = knot_indices(t, axes, config)
     ceiling = static_ceiling(problem, t[knots], positions[knots], axes[knots], config.random_starts,
