@@ -8,7 +8,7 @@ when the desired axis turns. The plan is made in three steps:
    fast (at most ``max_axis_turn`` between knots).
 2. **Candidates and a dynamic programme.** At each knot, the distinct local maxima of S with the hand on the
    path (``wbc.ceiling``: the paper's configuration search, made continuous by warm starts from the
-   neighbouring knots). A dynamic programme picks one candidate per knot, maximising Σ S² under the joint
+   neighbouring knots). A dynamic programme picks one candidate per knot, minimising the gaps of S to the best candidate of each knot (``knot_cost``) under the joint
    speed budget between knots: where the best sequence must switch branches it can only do so through
    candidates within reach, so the switch starts early enough for the limits.
 3. **A trajectory optimisation** over all knots at once (scipy's sparse least squares): the hand on the path,
@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline, make_smoothing_spline
+from scipy.optimize import lsq_linear, minimize
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis
@@ -44,6 +45,8 @@ from wbc.robot import Chain, RobotModel
 
 # Bisections of the smoothing spline's λ (``smooth_sequence``): 1.5 decades of λ per step down to ~0.01 decade.
 SMOOTHING_BISECTIONS = 12
+# μ of the projection's damped steps (rad⁻² against m⁻²): 1 mrad of joint motion weighs as 1 µm of hand error.
+PROJECTION_DAMPING = 1e-6
 # Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
 # in the smoothing spline's fit (the interior knots weigh 1): the plan starts and ends at rest.
 REST_KNOTS, REST_WEIGHT = 3, 1e3
@@ -72,13 +75,15 @@ class PlannerConfig:
     max_axis_turn: float = 0.15
     min_knot_spacing: float = 0.02
     velocity_share: float = 0.6
-    acceleration_share: float = 0.5
+    acceleration_share: float = 0.3
     limit_margin: float = 0.03
     clearance: float = 0.04
     random_starts: int = 4
     restart_every: int = 10
     keep: int = 4
     tracks: int = 8
+    refine_gap: float = 0.05
+    refine_margin: float = 0.5
     seed: int = 0
 
 
@@ -194,6 +199,14 @@ def knot_indices(t: np.ndarray, axis: np.ndarray, config: PlannerConfig) -> np.n
     return np.asarray(out)
 
 
+def knot_cost(candidates: list[Optimum]) -> np.ndarray:
+    """The dynamic programme's cost of each candidate of one knot: (S_best − S)² + 0.01 (1 − S²), S_best the
+    best S among them. The square of the gap to the best makes one deep dip cost more than many shallow
+    ones (the plan is judged by its low percentiles); the small second term prefers high S overall."""
+    S = np.array([o.S for o in candidates])
+    return (S.max() - S) ** 2 + 0.01 * (1.0 - S**2) if S.size else S
+
+
 def _reach_ratio(here: list[Optimum], prev: list[Optimum], budget: np.ndarray) -> np.ndarray:
     """The largest joint step between each pair of candidates as a multiple of ``budget`` (m,): (here, prev)."""
     a, b = np.array([o.x for o in here]), np.array([o.x for o in prev])
@@ -203,7 +216,7 @@ def _reach_ratio(here: list[Optimum], prev: list[Optimum], budget: np.ndarray) -
 def _path_cost(candidates: list[Optimum], neighbours: list[Optimum], neighbour_cost: np.ndarray,
                budget: np.ndarray) -> np.ndarray:
     """Each candidate's path cost (1 − S² plus the cheapest neighbour within reach, +inf without one)."""
-    own = np.array([1.0 - o.S**2 for o in candidates])
+    own = knot_cost(candidates)
     if not neighbours:
         return own
     reach = _reach_ratio(candidates, neighbours, budget) <= 1.0 + REACH_TOLERANCE
@@ -237,7 +250,7 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
         forward.append([found[i] for i in best])
         cost = all_cost[best]
     layers = [tuple(forward[-1])]
-    cost = np.array([1.0 - o.S**2 for o in forward[-1]])
+    cost = knot_cost(forward[-1])
     for k in range(K - 2, -1, -1):
         problem.set_axis(axes[k])
         step = speed * dt[k]
@@ -252,17 +265,15 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
     return layers
 
 
-def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np.ndarray,
-                    x_start: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """The dynamic programme of the module docstring: one candidate per knot (K, m), maximising Σ S² with each
+def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np.ndarray
+                    ) -> tuple[np.ndarray, int]:
+    """The dynamic programme of the module docstring: one candidate per knot (K, m), minimising Σ ``knot_cost`` with each
     joint's step between knots k, k+1 within speed·dt[k] (m,); a step beyond it costs 1000 (1 + the largest
     excess ratio), so a sequence always exists. Returns the sequence and its number of over-budget
-    steps. ``x_start``: a configuration the first knot should be near (0.1 per rad of distance)."""
+    steps."""
     optima = layers
     K = len(optima)
-    cost = [np.array([1.0 - o.S**2 for o in layer]) for layer in optima]
-    if x_start is not None:
-        cost[0] = cost[0] + np.array([0.1 * np.abs(o.x - x_start).max() for o in optima[0]])
+    cost = [knot_cost(list(layer)) for layer in optima]
     total, back = [cost[0]], []
     for k in range(1, K):
         prev = np.array([o.x for o in optima[k - 1]])
@@ -282,6 +293,107 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np
     xs = np.array([optima[k][j].x for k, j in enumerate(chosen)])
     over = np.abs(np.diff(xs, axis=0)) / (speed * dt[:, None]) > 1.0 + REACH_TOLERANCE
     return xs, int(over.any(axis=1).sum())
+
+
+def refine_window(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
+                  speed: np.ndarray, accel: np.ndarray, max_iterations: int = 60) -> np.ndarray:
+    """The trajectory optimisation of a window of knots: xs (W, m) at times t (W,) re-optimised together,
+    min Σ_k e_k² (e = 1 − S², method.md 8; squared so the deepest dip weighs most) subject to the hand on the
+    path at every knot (p(x_k) = p_k), each joint's velocity between knots within ``speed`` and its second
+    divided difference within ``accel`` (linear inequalities), the joint box, and the first two and last two
+    knots fixed (the window joins the rest of the sequence with its velocity). SLSQP; returns (W, m), the
+    input unchanged when the optimiser ends off the path."""
+    W, m = xs.shape
+    if W < 5:
+        return xs
+    free = slice(2, W - 2)
+    n_free = W - 4
+    h = np.diff(t)
+    D1 = np.zeros((W - 1, W))  # velocity rows: (x_{k+1} − x_k)/h_k
+    D1[np.arange(W - 1), np.arange(W - 1)] = -1.0 / h
+    D1[np.arange(W - 1), np.arange(1, W)] = 1.0 / h
+    D2 = np.zeros((W - 2, W))  # second divided differences
+    for k in range(1, W - 1):
+        a, b = h[k - 1], h[k]
+        D2[k - 1, k - 1:k + 2] = 2.0 / (a * (a + b)), -2.0 / (a * b), 2.0 / (b * (a + b))
+
+    def full(z: np.ndarray) -> np.ndarray:
+        x = xs.copy()
+        x[free] = z.reshape(n_free, m)
+        return x
+
+    def evaluations(z: np.ndarray) -> list:
+        x = full(z)
+        out = []
+        for k in range(2, W - 2):
+            problem.set_axis(axes[k])
+            out.append(problem.evaluate(x[k]))
+        return out
+
+    def value(z: np.ndarray) -> float:
+        return float(sum(ev.e**2 for ev in evaluations(z)))
+
+    def gradient(z: np.ndarray) -> np.ndarray:
+        return np.concatenate([2.0 * ev.e * ev.de for ev in evaluations(z)])
+
+    def on_path(z: np.ndarray) -> np.ndarray:
+        return np.concatenate([ev.position - p for ev, p in zip(evaluations(z), positions[free], strict=True)])
+
+    def on_path_jacobian(z: np.ndarray) -> np.ndarray:
+        J = np.zeros((3 * n_free, n_free * m))
+        for i, ev in enumerate(evaluations(z)):
+            J[3 * i:3 * i + 3, i * m:(i + 1) * m] = ev.J_v
+        return J
+
+    # linear rows on the full (W, m) sequence: D x (per joint) within ±limit, as A_free z + b ≥ 0 for both signs
+    rows, limits = [], []
+    for D, limit in ((D1, speed), (D2, accel)):
+        rows.append(np.kron(D, np.eye(m)))
+        limits.append(np.tile(limit, D.shape[0]))
+    A = np.vstack(rows)
+    limit = np.concatenate(limits)
+    columns = np.arange(2 * m, (W - 2) * m)
+    A_free = A[:, columns]
+    fixed = xs.copy()
+    fixed[free] = 0.0
+    b_fixed = A @ fixed.ravel()
+    constraints = [
+        {"type": "eq", "fun": on_path, "jac": on_path_jacobian},
+        {"type": "ineq", "jac": lambda z: np.vstack((-A_free, A_free)),
+         "fun": lambda z: np.concatenate((limit - (A_free @ z + b_fixed), limit + A_free @ z + b_fixed))},
+    ]
+    bounds = list(zip(np.tile(problem.lower, n_free), np.tile(problem.upper, n_free), strict=True))
+    z0 = np.clip(xs[free].ravel(), np.tile(problem.lower, n_free), np.tile(problem.upper, n_free))
+    result = minimize(value, z0, jac=gradient, bounds=bounds, constraints=constraints, method="SLSQP",
+                      options={"maxiter": max_iterations, "ftol": 1e-8})
+    if np.abs(on_path(result.x)).max() > 1e-4 or value(result.x) > value(z0):
+        return xs
+    return full(result.x)
+
+
+def refine_sequence(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
+                    best: np.ndarray, speed: np.ndarray, accel: np.ndarray, config: PlannerConfig) -> np.ndarray:
+    """``refine_window`` over each stretch of knots where S falls more than ``config.refine_gap`` below the
+    best candidate of its knot (``best`` (K,)), widened by ``config.refine_margin`` s on both sides; returns the
+    refined sequence (K, m)."""
+    S = np.empty(len(xs))
+    for k, x in enumerate(xs):
+        problem.set_axis(axes[k])
+        S[k] = problem.evaluate(x).S
+    low = np.flatnonzero(best - S > config.refine_gap)
+    windows: list[list[int]] = []  # [first, last] knot of each window, merged where they overlap
+    for k in low:
+        first = max(int(np.searchsorted(t, t[k] - config.refine_margin)) - 2, 0)
+        last = min(int(np.searchsorted(t, t[k] + config.refine_margin, side="right")) + 2, len(xs))
+        if windows and first <= windows[-1][1]:
+            windows[-1][1] = max(windows[-1][1], last)
+        else:
+            windows.append([first, last])
+    xs = xs.copy()
+    for first, last in windows:
+        xs[first:last] = refine_window(problem, t[first:last], positions[first:last], axes[first:last],
+                                       xs[first:last], speed, accel)
+    return xs
 
 
 def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray) -> np.ndarray:
@@ -313,14 +425,22 @@ def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_d
 
 
 def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray, steps: int = 5) -> np.ndarray:
-    """Each configuration xs (N, m) moved onto its hand position (N, 3) by ``steps`` minimum-norm Gauss–Newton
-    steps Δx = J_v⁺(p − p(x)) (``np.linalg.lstsq``): the smallest joint motion that closes the position error,
-    so the null-space choice, and with it S, is kept; clipped into the problem's joint box. Returns (N, m)."""
+    """Each configuration xs (N, m) moved onto its hand position (N, 3) by ``steps`` Gauss–Newton steps, each
+    the smallest joint step Δx within the joint box that closes the linearised position error:
+    min ‖J_v Δx − (p − p(x))‖² + μ‖Δx‖² over lower − x ≤ Δx ≤ upper − x (scipy's bounded linear least
+    squares, μ = ``PROJECTION_DAMPING``). The least motion keeps the null-space choice, and with it S."""
     out = np.array(xs, dtype=float)
+    m = out.shape[1]
+    damping = np.sqrt(PROJECTION_DAMPING) * np.eye(m)
     for x, p in zip(out, positions, strict=True):
         for _ in range(steps):
             ev = problem.evaluate(x)
-            x += np.linalg.lstsq(ev.J_v, p - ev.position, rcond=None)[0]
+            residual = p - ev.position
+            if np.linalg.norm(residual) < 1e-7:
+                break
+            step = lsq_linear(np.vstack((ev.J_v, damping)), np.concatenate((residual, np.zeros(m))),
+                              bounds=(problem.lower - x, problem.upper - x))
+            x += step.x
             np.clip(x, problem.lower, problem.upper, out=x)
     return out
 
@@ -348,8 +468,10 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     speed = config.velocity_share * lim.velocity[problem.columns]
     h = np.diff(t[knots])
     layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, h, speed, config.tracks)
-    xs, over_budget = choose_sequence(layers, h, speed, problem.x(q_start))
+    xs, over_budget = choose_sequence(layers, h, speed)
     accel = config.acceleration_share * lim.acceleration[problem.columns]
+    best = np.array([max(o.S for o in layer) for layer in layers])
+    xs = refine_sequence(problem, t[knots], positions[knots], axes[knots], xs, best, speed, accel, config)
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
     dense = CubicSpline(t, x_dense)

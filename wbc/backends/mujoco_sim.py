@@ -157,6 +157,15 @@ class MujocoBackend(Backend):
             self._last_sync = 0.0
             self._ellipsoid_dofs = np.concatenate([self.robot.chain_indices(s) for s in ("left", "right")])
 
+    def place(self, q: np.ndarray) -> None:
+        """Put the simulated robot at rest at ``q`` (nq,) and hold it there (a run that starts elsewhere than
+        the home keyframe, e.g. at a plan's first configuration)."""
+        model, data = self._require()
+        data.qpos[: self.nq] = self.robot.check_q(q, "q")
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(model, data)
+        self._hold()
+
     def close(self) -> None:
         if self._viewer is not None:
             self._viewer.close()
