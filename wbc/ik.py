@@ -1,8 +1,9 @@
 """The paper's offline configuration search for one hand position (method.md 13, 14): IK by nonlinear least
 squares, the major-axis alignment and the clearance as residuals or constraints, on a hand's chain.
 
-Only the chain's joints vary (default hip + arm, 8 for humanoid15); the base, the neck and the other arm keep
-the seed's values. Every quantity is a function of the chain's joint vector x (m,) at fixed other joints:
+Only the chain's joints vary (default hip + arm, 8 for humanoid15; or a subset of them, ``joints``); the base,
+the neck and the other arm keep the seed's values. Every quantity is a function of the chain's joint vector x
+(m,) at fixed other joints:
 
     hand position       p(x) − p*                 (3,)  m,   ∂/∂x = J_v (LWA, method.md 0)
     alignment error     e(x) = 1 − (θ̂ᵀv₁)²        ()    method.md 8 (``wbc.analysis.similarity``)
@@ -20,6 +21,7 @@ as weighted secondary residuals so the search lands on a configuration whose maj
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -92,6 +94,8 @@ class HandProblem:
     Args:
         robot: the model (its kinematics cache is updated by every evaluation).
         side: 'left' or 'right'. chain: the varying joints (``wbc.robot.Chain``).
+        joints: positions within the chain's joints of the ones that vary (default all), e.g. (0, 1, 2, 3) of
+            the 5-joint arm for a problem with a 1-D null space; the others keep q_fixed's values.
         q_fixed: the full configuration (nq,) whose other entries stay fixed.
         scene: a ``wbc.obstacles.Scene`` (obstacles and self-collision pairs) or None.
         d_min: the clearance every pair must keep, m.
@@ -99,10 +103,18 @@ class HandProblem:
     """
 
     def __init__(self, robot: RobotModel, side: str, q_fixed: np.ndarray, chain: Chain | str = Chain.HIP_ARM,
-                 scene: object | None = None, d_min: float = 0.02, limit_margin: float = 0.0) -> None:
+                 scene: object | None = None, d_min: float = 0.02, limit_margin: float = 0.0,
+                 joints: Sequence[int] | None = None) -> None:
         self.robot, self.side, self.scene, self.d_min = robot, side, scene, float(d_min)
         self.frame = robot.hand_frame(side)
         self.columns = robot.chain_indices(side, chain)
+        if joints is not None:
+            chosen = np.asarray(joints)
+            if (chosen.ndim != 1 or chosen.size == 0 or chosen.dtype.kind not in "iu"
+                    or np.unique(chosen).size != chosen.size or chosen.min() < 0 or chosen.max() >= self.columns.size):
+                raise InputError(f"joints = {list(joints)}: expected distinct positions in 0..{self.columns.size - 1} "
+                                 f"(the {Chain(chain).value} chain's joints)")
+            self.columns = self.columns[chosen]
         self.q_fixed = robot.check_q(q_fixed, "q_fixed").copy()
         self.lower = robot.limits.q_min[self.columns] + limit_margin
         self.upper = robot.limits.q_max[self.columns] - limit_margin
