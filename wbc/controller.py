@@ -36,9 +36,8 @@ from __future__ import annotations
 
 import math
 import time
-import typing
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +52,7 @@ from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.constraints.obstacles import check_parameters as check_obstacle_parameters
 from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 from wbc.errors import ConfigError, WbcError
-from wbc.fields import Fields, integer, number, read_toml
+from wbc.fields import dataclass_from_mapping, integer, number, read_toml
 from wbc.qp import QP, RELAX_LEVELS, SOLVERS
 from wbc.robot import Chain, RobotModel
 from wbc.smoothing import Smoother
@@ -162,38 +161,13 @@ class ControllerConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "controller") -> ControllerConfig:
         """Build from a (nested) mapping; unknown or mistyped fields raise ``ConfigError`` naming them."""
-        return _from_mapping(cls, data, source)
+        return dataclass_from_mapping(cls, data, source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ControllerConfig:
         """Load a TOML file whose top level holds the fields (nested tables for joint_limits, obstacles)."""
         path = Path(path)
         return cls.from_dict(read_toml(path), str(path))
-
-
-def _from_mapping(cls: type, data: Any, source: str, path: str = "") -> Any:
-    """``cls`` from the table at ``path`` of ``source``: each field read as its annotated type (its range is
-    the dataclass's own check), errors naming ``source: path.field``."""
-    table = Fields(data, source, path)
-    table.keys(f.name for f in fields(cls))
-    hints = typing.get_type_hints(cls)
-    kwargs: dict[str, Any] = {}
-    for name, value in table.items():
-        kind = hints[name]
-        if is_dataclass(kind):
-            kwargs[name] = _from_mapping(kind, value, source, table.name(name))
-        elif kind is bool:
-            kwargs[name] = table.boolean(name)
-        elif kind is int:
-            kwargs[name] = table.integer(name)
-        elif kind is float:
-            kwargs[name] = table.number(name, finite=False)  # whether inf is allowed is the dataclass's check
-        else:
-            kwargs[name] = table.string(name)
-    try:
-        return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: {path + '.' if path else ''}{exc}") from None
 
 
 def standard_constraints(robot: RobotModel, config: ControllerConfig | None = None,

@@ -13,7 +13,9 @@ import json
 import math
 import numbers
 import sys
+import typing
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -223,3 +225,29 @@ class Fields:
 
     def numbers(self, key: str, length: int) -> np.ndarray:
         return numbers_of(self.get(key), self.label(key), length)
+
+
+def dataclass_from_mapping(cls: type, data: Any, source: str, path: str = "") -> Any:
+    """The dataclass ``cls`` from the table at ``path`` of ``source`` (nested dataclasses from sub-tables):
+    each field read as its annotated type (its range is the dataclass's own check, a ``ConfigError``), errors
+    naming ``source: path.field``."""
+    table = Fields(data, source, path)
+    table.keys(f.name for f in fields(cls))
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for name, value in table.items():
+        kind = hints[name]
+        if is_dataclass(kind):
+            kwargs[name] = dataclass_from_mapping(kind, value, source, table.name(name))
+        elif kind is bool:
+            kwargs[name] = table.boolean(name)
+        elif kind is int:
+            kwargs[name] = table.integer(name)
+        elif kind is float:
+            kwargs[name] = table.number(name, finite=False)  # whether inf is allowed is the dataclass's check
+        else:
+            kwargs[name] = table.string(name)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {path + '.' if path else ''}{exc}") from None

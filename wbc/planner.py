@@ -37,7 +37,7 @@ from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis
 from wbc.ceiling import Ceiling, Optimum, distinct, maximise_similarity, static_ceiling
 from wbc.errors import ConfigError, InputError
-from wbc.fields import parse_json, read_text
+from wbc.fields import integer, number, parse_json, read_text, shown
 from wbc.ik import HandProblem
 from wbc.paths import PathSamples
 from wbc.robot import Chain, RobotModel
@@ -80,6 +80,19 @@ class PlannerConfig:
     keep: int = 4
     tracks: int = 8
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        number(self.knot_spacing, "knot_spacing", above=0)
+        number(self.min_knot_spacing, "min_knot_spacing", above=0, at_most=self.knot_spacing)
+        number(self.max_axis_turn, "max_axis_turn", above=0)
+        for name in ("velocity_share", "acceleration_share"):
+            number(getattr(self, name), name, above=0, at_most=1)
+        number(self.limit_margin, "limit_margin", at_least=0)
+        number(self.clearance, "clearance", at_least=0)
+        integer(self.random_starts, "random_starts", at_least=0)
+        for name in ("restart_every", "keep", "tracks"):
+            integer(getattr(self, name), name, at_least=1)
+        integer(self.seed, "seed", at_least=0)
 
 
 @dataclass
@@ -171,8 +184,11 @@ def load_plan(path: str | Path) -> Plan:
         raise ConfigError(f"{path}: t: expected at least 2 strictly increasing times")
     if data["side"] not in ("left", "right"):
         raise ConfigError(f"{path}: side = {data['side']!r}: expected 'left' or 'right'")
-    return Plan(data["side"], tuple(names), planning_time_s=float(data.get("planning_time_s", 0.0)),
-                info=dict(data.get("info", {})), **arrays)
+    info = data.get("info", {})
+    if not isinstance(info, dict):
+        raise ConfigError(f"{path}: info = {shown(info)}: expected a JSON object")
+    return Plan(data["side"], tuple(names), planning_time_s=number(data.get("planning_time_s", 0.0),
+                f"{path}: planning_time_s", at_least=0), info=info, **arrays)
 
 
 def knot_indices(t: np.ndarray, axis: np.ndarray, config: PlannerConfig) -> np.ndarray:
