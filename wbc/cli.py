@@ -1,4 +1,5 @@
-"""The ``wbc`` command line. ``wbc analyze`` is a contract other tools rely on: keep its JSON keys stable."""
+"""The ``wbc`` command line. ``wbc analyze`` is a contract other tools rely on: keep its JSON keys stable.
+``wbc plan`` plans a hand path (``wbc.planner``) and writes the plan file."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,8 +16,10 @@ from wbc.analysis.extended import OBSTACLE_MODES, conventional_and_proposed
 from wbc.analysis.penalties import PenaltyParameters
 from wbc.analyze import CHAINS, analyze_configuration, chain_jacobian
 from wbc.errors import InputError, WbcError
-from wbc.fields import parse_json, shown
+from wbc.fields import dataclass_from_mapping, parse_json, read_toml, shown
 from wbc.obstacles import Scene, load_obstacles
+from wbc.paths import check_clearance, check_reachable, load_path
+from wbc.planner import Plan, PlannerConfig, plan_path
 from wbc.robot import Chain, RobotModel
 
 # Distance cutoff of the analysis, metres: far larger than the controller's, so the nearest obstacle is
@@ -118,6 +122,63 @@ def _penalty_report(robot: RobotModel, q: np.ndarray, args: argparse.Namespace) 
     }
 
 
+def load_planner_config(path: str | Path) -> PlannerConfig:
+    """``PlannerConfig`` from a TOML file whose top level holds its fields; ``ConfigError`` naming the file
+    and the field."""
+    path = Path(path)
+    return dataclass_from_mapping(PlannerConfig, read_toml(path), str(path))
+
+
+def plan_summary(plan: Plan, out: str) -> dict[str, Any]:
+    """The numbers ``wbc plan`` prints: S over the samples, S* over the knots, the hand's largest distance
+    from the path (mm) and the plan's velocity and acceleration ratios (``plan.info``)."""
+    deviation = np.linalg.norm(plan.hand_position - plan.path_position, axis=1)
+    return {"plan_file": out, "side": plan.side, "samples": int(plan.t.size), "duration_s": float(plan.t[-1]),
+            "knots": plan.info["knots"], "planning_time_s": plan.planning_time_s,
+            "s_p05": float(np.percentile(plan.s_index, 5)), "s_min": float(plan.s_index.min()),
+            "s_median": float(np.median(plan.s_index)), "s_ceiling_p05": float(np.percentile(plan.s_ceiling, 5)),
+            "max_deviation_mm": 1e3 * float(deviation.max()),
+            "max_velocity_ratio": plan.info["max_velocity_ratio"],
+            "max_acceleration_ratio": plan.info["max_acceleration_ratio"],
+            "over_budget_steps": plan.info["over_budget_steps"]}
+
+
+def _plan(args: argparse.Namespace) -> int:
+    if args.hand not in ("left", "right"):
+        raise InputError(f"--hand = {shown(args.hand)}: expected 'left' or 'right'")
+    robot = RobotModel(args.robot)
+    path = load_path(args.path_file)
+    obstacles = load_obstacles(args.obstacles) if args.obstacles else []
+    config = load_planner_config(args.config) if args.config else PlannerConfig()
+    scene = Scene(robot, obstacles, self_collision=args.self_collision) if obstacles or args.self_collision \
+        else None
+    where = f"{args.path_file}: "
+    try:
+        if obstacles:
+            check_clearance(path, obstacles, config.clearance)
+        check_reachable(path, robot, args.hand, robot.q_home, scene=scene, d_min=config.clearance)
+        plan = plan_path(robot, args.hand, path, robot.q_home, scene, config)
+    except InputError as exc:
+        raise InputError(where + str(exc)) from None
+    try:
+        plan.save(args.out)
+    except OSError as exc:
+        raise InputError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
+    summary = plan_summary(plan, args.out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"plan of the {plan.side} hand along {args.path_file} -> {args.out}\n"
+              f"  {summary['samples']} samples over {summary['duration_s']:.2f} s, {summary['knots']} knots, "
+              f"planned in {summary['planning_time_s']:.1f} s\n"
+              f"  S p05 {summary['s_p05']:.3f}, min {summary['s_min']:.3f}, median {summary['s_median']:.3f}; "
+              f"S* p05 {summary['s_ceiling_p05']:.3f}\n"
+              f"  hand off the path by at most {summary['max_deviation_mm']:.3f} mm\n"
+              f"  velocity ratio {summary['max_velocity_ratio']:.2f}, acceleration ratio "
+              f"{summary['max_acceleration_ratio']:.2f} (of the limits)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wbc", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -143,6 +204,17 @@ def build_parser() -> argparse.ArgumentParser:
     penalty.add_argument("--obstacle-mode", choices=OBSTACLE_MODES, default=OBSTACLE_MODES[0],
                          help="per-joint weights (default) or Simox's Cartesian row penalties")
     analyze.set_defaults(run=_analyze)
+    plan = commands.add_parser("plan", help="plan a hand path (wbc.planner) and write the plan file")
+    plan.add_argument("path_file", metavar="PATH_FILE", help="hand path, .csv or .json (format: wbc.paths.load_path)")
+    plan.add_argument("--hand", required=True, metavar="left|right", help="the hand that follows the path")
+    plan.add_argument("--obstacles", metavar="FILE", help="obstacle list, .toml or .json")
+    plan.add_argument("--robot", default="humanoid15", help="robot name under robots/ or a robot folder")
+    plan.add_argument("--config", metavar="FILE.toml", help="PlannerConfig fields as a TOML table")
+    plan.add_argument("--self-collision", action=argparse.BooleanOptionalAction, default=True,
+                      help="keep the clearance on the self-collision pairs too (default on)")
+    plan.add_argument("--out", required=True, metavar="PLAN.json", help="the plan file to write")
+    plan.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    plan.set_defaults(run=_plan)
     return parser
 
 
