@@ -146,6 +146,8 @@ def plan_summary(plan: Plan, out: str) -> dict[str, Any]:
 def _plan(args: argparse.Namespace) -> int:
     if args.hand not in ("left", "right"):
         raise InputError(f"--hand = {shown(args.hand)}: expected 'left' or 'right'")
+    if not Path(args.out).parent.is_dir():
+        raise InputError(f"--out {args.out}: cannot write: no directory {str(Path(args.out).parent)!r}")
     robot = RobotModel(args.robot)
     path = load_path(args.path_file)
     obstacles = load_obstacles(args.obstacles) if args.obstacles else []
