@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline, make_smoothing_spline
-from scipy.optimize import lsq_linear, minimize
+from scipy.optimize import lsq_linear
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis
@@ -81,9 +81,7 @@ class PlannerConfig:
     random_starts: int = 4
     restart_every: int = 10
     keep: int = 4
-    tracks: int = 8
-    refine_gap: float = 0.05
-    refine_margin: float = 0.5
+    tracks: int = 4
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -271,8 +269,8 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
         problem.set_axis(axes[k])
         step = speed * dt[k]
         later = list(layers[0])
-        found = distinct([opt for seed in later if (opt := maximise_similarity(problem, positions[k], seed.x, step))
-                          is not None], SAME_CANDIDATE)
+        found = distinct([opt for seed in later if (opt := maximise_similarity(
+            problem, positions[k], seed.x, step)) is not None], SAME_CANDIDATE)
         found_cost = _path_cost(list(found), later, cost, step)
         best = [found[i] for i in np.argsort(found_cost, kind="stable")[:tracks]]
         layer = list(distinct([*forward[k], *best], SAME_CANDIDATE))
@@ -309,107 +307,6 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np
     xs = np.array([optima[k][j].x for k, j in enumerate(chosen)])
     over = np.abs(np.diff(xs, axis=0)) / (speed * dt[:, None]) > 1.0 + REACH_TOLERANCE
     return xs, int(over.any(axis=1).sum())
-
-
-def refine_window(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
-                  speed: np.ndarray, accel: np.ndarray, max_iterations: int = 60) -> np.ndarray:
-    """The trajectory optimisation of a window of knots: xs (W, m) at times t (W,) re-optimised together,
-    min Σ_k e_k² (e = 1 − S², method.md 8; squared so the deepest dip weighs most) subject to the hand on the
-    path at every knot (p(x_k) = p_k), each joint's velocity between knots within ``speed`` and its second
-    divided difference within ``accel`` (linear inequalities), the joint box, and the first two and last two
-    knots fixed (the window joins the rest of the sequence with its velocity). SLSQP; returns (W, m), the
-    input unchanged when the optimiser ends off the path."""
-    W, m = xs.shape
-    if W < 5:
-        return xs
-    free = slice(2, W - 2)
-    n_free = W - 4
-    h = np.diff(t)
-    D1 = np.zeros((W - 1, W))  # velocity rows: (x_{k+1} − x_k)/h_k
-    D1[np.arange(W - 1), np.arange(W - 1)] = -1.0 / h
-    D1[np.arange(W - 1), np.arange(1, W)] = 1.0 / h
-    D2 = np.zeros((W - 2, W))  # second divided differences
-    for k in range(1, W - 1):
-        a, b = h[k - 1], h[k]
-        D2[k - 1, k - 1:k + 2] = 2.0 / (a * (a + b)), -2.0 / (a * b), 2.0 / (b * (a + b))
-
-    def full(z: np.ndarray) -> np.ndarray:
-        x = xs.copy()
-        x[free] = z.reshape(n_free, m)
-        return x
-
-    def evaluations(z: np.ndarray) -> list:
-        x = full(z)
-        out = []
-        for k in range(2, W - 2):
-            problem.set_axis(axes[k])
-            out.append(problem.evaluate(x[k]))
-        return out
-
-    def value(z: np.ndarray) -> float:
-        return float(sum(ev.e**2 for ev in evaluations(z)))
-
-    def gradient(z: np.ndarray) -> np.ndarray:
-        return np.concatenate([2.0 * ev.e * ev.de for ev in evaluations(z)])
-
-    def on_path(z: np.ndarray) -> np.ndarray:
-        return np.concatenate([ev.position - p for ev, p in zip(evaluations(z), positions[free], strict=True)])
-
-    def on_path_jacobian(z: np.ndarray) -> np.ndarray:
-        J = np.zeros((3 * n_free, n_free * m))
-        for i, ev in enumerate(evaluations(z)):
-            J[3 * i:3 * i + 3, i * m:(i + 1) * m] = ev.J_v
-        return J
-
-    # linear rows on the full (W, m) sequence: D x (per joint) within ±limit, as A_free z + b ≥ 0 for both signs
-    rows, limits = [], []
-    for D, limit in ((D1, speed), (D2, accel)):
-        rows.append(np.kron(D, np.eye(m)))
-        limits.append(np.tile(limit, D.shape[0]))
-    A = np.vstack(rows)
-    limit = np.concatenate(limits)
-    columns = np.arange(2 * m, (W - 2) * m)
-    A_free = A[:, columns]
-    fixed = xs.copy()
-    fixed[free] = 0.0
-    b_fixed = A @ fixed.ravel()
-    constraints = [
-        {"type": "eq", "fun": on_path, "jac": on_path_jacobian},
-        {"type": "ineq", "jac": lambda z: np.vstack((-A_free, A_free)),
-         "fun": lambda z: np.concatenate((limit - (A_free @ z + b_fixed), limit + A_free @ z + b_fixed))},
-    ]
-    bounds = list(zip(np.tile(problem.lower, n_free), np.tile(problem.upper, n_free), strict=True))
-    z0 = np.clip(xs[free].ravel(), np.tile(problem.lower, n_free), np.tile(problem.upper, n_free))
-    result = minimize(value, z0, jac=gradient, bounds=bounds, constraints=constraints, method="SLSQP",
-                      options={"maxiter": max_iterations, "ftol": 1e-8})
-    if np.abs(on_path(result.x)).max() > 1e-4 or value(result.x) > value(z0):
-        return xs
-    return full(result.x)
-
-
-def refine_sequence(problem: HandProblem, t: np.ndarray, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
-                    best: np.ndarray, speed: np.ndarray, accel: np.ndarray, config: PlannerConfig) -> np.ndarray:
-    """``refine_window`` over each stretch of knots where S falls more than ``config.refine_gap`` below the
-    best candidate of its knot (``best`` (K,)), widened by ``config.refine_margin`` s on both sides; returns the
-    refined sequence (K, m)."""
-    S = np.empty(len(xs))
-    for k, x in enumerate(xs):
-        problem.set_axis(axes[k])
-        S[k] = problem.evaluate(x).S
-    low = np.flatnonzero(best - S > config.refine_gap)
-    windows: list[list[int]] = []  # [first, last] knot of each window, merged where they overlap
-    for k in low:
-        first = max(int(np.searchsorted(t, t[k] - config.refine_margin)) - 2, 0)
-        last = min(int(np.searchsorted(t, t[k] + config.refine_margin, side="right")) + 2, len(xs))
-        if windows and first <= windows[-1][1]:
-            windows[-1][1] = max(windows[-1][1], last)
-        else:
-            windows.append([first, last])
-    xs = xs.copy()
-    for first, last in windows:
-        xs[first:last] = refine_window(problem, t[first:last], positions[first:last], axes[first:last],
-                                       xs[first:last], speed, accel)
-    return xs
 
 
 def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray) -> np.ndarray:
@@ -486,8 +383,6 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, h, speed, config.tracks)
     xs, over_budget = choose_sequence(layers, h, speed)
     accel = config.acceleration_share * lim.acceleration[problem.columns]
-    best = np.array([max(o.S for o in layer) for layer in layers])
-    xs = refine_sequence(problem, t[knots], positions[knots], axes[knots], xs, best, speed, accel, config)
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
     dense = CubicSpline(t, x_dense)
