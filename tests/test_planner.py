@@ -43,10 +43,6 @@ def test_plan_holds_the_hand_on_the_path_within_the_joint_limits(robot, plans, n
     assert plan.info["max_velocity_ratio"] <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured on the free path: the hand is at rest at both ends but the joints are not (hip roll 0.31 rad/s at "
-    "t = 0, |dq| up to 0.21 rad/s at the end), though smooth_sequence's docstring says the plan starts and ends "
-    "at rest"))
 def test_plan_starts_and_ends_at_rest(plans):
     _, plan, _ = plans["free"]
     np.testing.assert_allclose(plan.dq[[0, -1]], 0.0, atol=1e-3)
@@ -63,8 +59,9 @@ def test_plan_keeps_the_stop_distance_from_the_table_and_itself(plans, table_sce
 @pytest.mark.parametrize("name", [
     "free",
     pytest.param("table", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured S p05 0.626 against S* p05 0.798: the first knot is drawn to the start configuration and "
-        "the 1.2 s path is too short to reach the better branch (0.667 vs 0.829 without the scene)"))),
+        "measured S p05 0.61 against S* p05 0.80: the best branch at the start (S* 0.83) does not connect, "
+        "within the joints' reach from rest, to the branch that is best later, so the plan starts on the later "
+        "one and climbs from S = 0.61"))),
 ])
 def test_plan_similarity_comes_close_to_the_ceiling(plans, name):
     _, plan, _ = plans[name]

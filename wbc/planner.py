@@ -1,24 +1,28 @@
 """The offline plan of a hand path: a joint trajectory q(t) whose major axis follows the path's desired axis as
-closely as the static ceiling allows, within the joint limits and clearances (method.md 14).
+closely as the joints' speeds allow, with the hand on the path, within the joint limits and clearances
+(docs/method.md 14).
 
 A myopic controller cannot anticipate a turn: the arm must already be in the right region of its null space
-when the desired axis turns. The plan is made in three steps:
+when the desired axis turns. The plan is made in four steps:
 
 1. **Knots.** Times along the path, at most ``knot_spacing`` apart and closer where the desired axis turns
    fast (at most ``max_axis_turn`` between knots).
-2. **Candidates and a dynamic programme.** At each knot, the distinct local maxima of S with the hand on the
-   path (``wbc.ceiling``: the paper's configuration search, made continuous by warm starts from the
-   neighbouring knots). A dynamic programme picks one candidate per knot, minimising the gaps of S to the best candidate of each knot (``knot_cost``) under the joint
-   speed budget between knots: where the best sequence must switch branches it can only do so through
-   candidates within reach, so the switch starts early enough for the limits.
-3. **A trajectory optimisation** over all knots at once (scipy's sparse least squares): the hand on the path,
-   the alignment error, the joint velocities and accelerations within a share of their limits, the clearance,
-   and a small acceleration cost, from the dynamic programme's sequence. Between knots q(t) is scipy's
-   clamped cubic spline through the knots (at rest at both ends).
+2. **Candidates.** At each knot, the distinct local maxima of S with the hand on the path (``wbc.ceiling``:
+   the paper's configuration search from several starts, warm-started from the neighbouring knots), and
+   their continuations: from each candidate of the previous (then the next) knot, the best S within one
+   step's joint reach. The reach is the velocity budget ``velocity_share``·v_max times the step, less near
+   both ends, where the joints start from and come to rest (``step_budget``).
+3. **A dynamic programme** picks one candidate per knot under that reach, minimising the squared gaps of S to
+   the best candidate of each knot (``knot_cost``). Where the best sequence must switch branches, it can only
+   do so through candidates within reach, so the switch starts early enough for the limits.
+4. **Smoothing.** Each joint of the chosen sequence becomes scipy's smoothing spline with the least smoothing
+   that keeps its acceleration within ``acceleration_share``·a_max (``smooth_sequence``); every dense sample
+   is then moved the least onto the path (``project_on_path``), and q̇(t) is the clamped spline's derivative.
 
-Why this split: the dynamic programme is global over the branches the configuration search finds (a local
-optimiser over the whole path stays on the branch it starts in), and the trajectory optimisation makes the
-chosen sequence smooth and feasible, which a choice among discrete candidates alone is not.
+Why this split: the dynamic programme is global over the branches the search finds (a local optimiser over
+the whole path stays on the branch it starts in, and one tried here, SLSQP over windows of knots, gained
+nothing measurable at two to five times the planning time), and the smoothing makes the chosen sequence
+followable within the tracker's acceleration, which a choice among discrete candidates alone is not.
 """
 
 from __future__ import annotations
@@ -237,11 +241,21 @@ def _path_cost(candidates: list[Optimum], neighbours: list[Optimum], neighbour_c
     return own + np.where(reach, neighbour_cost[None, :], np.inf).min(axis=1)
 
 
+def step_budget(t: np.ndarray, speed: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+    """Each joint's reach over each step between knots at times t (K,): (K − 1, m) rad, the speed (m,) times
+    the step, the speed capped near both ends by what the acceleration (m,) reaches from rest by the step's
+    middle, so the sequence starts and ends at rest like the path."""
+    h = np.diff(t)
+    middle = 0.5 * (t[:-1] + t[1:])
+    from_rest = np.minimum(middle - t[0], t[-1] - middle)[:, None]
+    return np.minimum(speed[None, :], acceleration[None, :] * from_rest) * h[:, None]
+
+
 def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarray, ceiling: Ceiling,
-                     dt: np.ndarray, speed: np.ndarray, tracks: int) -> list[tuple[Optimum, ...]]:
+                     budget: np.ndarray, tracks: int) -> list[tuple[Optimum, ...]]:
     """The candidates at each knot (K layers): the ceiling's local optima and their continuations in time, each
-    continuation the best S within one knot step's joint reach (speed·dt) of a candidate of the neighbouring
-    knot, so it is reachable from its seed by construction.
+    continuation the best S within one step's joint reach (``budget`` (K − 1, m), ``step_budget``) of a
+    candidate of the neighbouring knot, so it is reachable from its seed by construction.
 
     A forward sweep keeps, per knot, the ``tracks`` candidates with the best sequence from the start (a
     beam of the dynamic programme: its best continuation always survives, so a sequence within the joint
@@ -255,11 +269,10 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
         problem.set_axis(axes[k])
         found = list(ceiling.optima[k])
         if k:
-            step = speed * dt[k - 1]
             found += [opt for seed in forward[-1]
-                      if (opt := maximise_similarity(problem, positions[k], seed.x, step)) is not None]
+                      if (opt := maximise_similarity(problem, positions[k], seed.x, budget[k - 1])) is not None]
         found = list(distinct(found, SAME_CANDIDATE))
-        all_cost = _path_cost(found, forward[-1] if k else [], cost, speed * dt[k - 1] if k else speed)
+        all_cost = _path_cost(found, forward[-1] if k else [], cost, budget[k - 1] if k else budget[0])
         best = np.argsort(all_cost, kind="stable")[:tracks]
         forward.append([found[i] for i in best])
         cost = all_cost[best]
@@ -267,7 +280,7 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
     cost = knot_cost(forward[-1])
     for k in range(K - 2, -1, -1):
         problem.set_axis(axes[k])
-        step = speed * dt[k]
+        step = budget[k]
         later = list(layers[0])
         found = distinct([opt for seed in later if (opt := maximise_similarity(
             problem, positions[k], seed.x, step)) is not None], SAME_CANDIDATE)
@@ -279,11 +292,10 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
     return layers
 
 
-def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np.ndarray
-                    ) -> tuple[np.ndarray, int]:
-    """The dynamic programme of the module docstring: one candidate per knot (K, m), minimising Σ ``knot_cost`` with each
-    joint's step between knots k, k+1 within speed·dt[k] (m,); a step beyond it costs 1000 (1 + the largest
-    excess ratio), so a sequence always exists. Returns the sequence and its number of over-budget
+def choose_sequence(layers: list[tuple[Optimum, ...]], budget: np.ndarray) -> tuple[np.ndarray, int]:
+    """The dynamic programme of the module docstring: one candidate per knot (K, m), minimising Σ ``knot_cost``
+    with each joint's step between knots k, k+1 within budget[k] (m,); a step beyond it costs 1000 (1 + the
+    largest excess ratio), so a sequence always exists. Returns the sequence and its number of over-budget
     steps."""
     optima = layers
     K = len(optima)
@@ -292,7 +304,7 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np
     for k in range(1, K):
         prev = np.array([o.x for o in optima[k - 1]])
         here = np.array([o.x for o in optima[k]])
-        ratio = (np.abs(here[:, None, :] - prev[None, :, :]) / (speed * dt[k - 1])).max(axis=2)  # (here, prev)
+        ratio = (np.abs(here[:, None, :] - prev[None, :, :]) / budget[k - 1]).max(axis=2)  # (here, prev)
         # over budget: only where no candidate is within reach (a failed continuation), and then dearly
         excess = np.maximum(ratio - 1.0 - REACH_TOLERANCE, 0.0)
         step = total[-1][None, :] + np.where(excess > 0.0, 1e3 * (1.0 + excess), 0.0) + 1e-3 * ratio
@@ -305,7 +317,7 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], dt: np.ndarray, speed: np
         chosen.append(j)
     chosen.reverse()
     xs = np.array([optima[k][j].x for k, j in enumerate(chosen)])
-    over = np.abs(np.diff(xs, axis=0)) / (speed * dt[:, None]) > 1.0 + REACH_TOLERANCE
+    over = np.abs(np.diff(xs, axis=0)) / budget > 1.0 + REACH_TOLERANCE
     return xs, int(over.any(axis=1).sum())
 
 
@@ -379,13 +391,13 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
                              f"configuration puts the {side} hand there within the joint limits and clearances")
     lim = robot.limits
     speed = config.velocity_share * lim.velocity[problem.columns]
-    h = np.diff(t[knots])
-    layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, h, speed, config.tracks)
-    xs, over_budget = choose_sequence(layers, h, speed)
     accel = config.acceleration_share * lim.acceleration[problem.columns]
+    budget = step_budget(t[knots], speed, accel)
+    layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, budget, config.tracks)
+    xs, over_budget = choose_sequence(layers, budget)
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
-    dense = CubicSpline(t, x_dense)
+    dense = CubicSpline(t, x_dense, bc_type="clamped")  # at rest at both ends (``step_budget``)
     q = np.repeat(problem.q_fixed[None, :], t.size, axis=0)
     dq = np.zeros_like(q)
     q[:, problem.columns], dq[:, problem.columns] = x_dense, dense(t, 1)
