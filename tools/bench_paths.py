@@ -12,7 +12,8 @@ Paths (the left hand, the table of scenarios/obstacles/table.toml, self-collisio
 position IK of the path's first sample): S p05 / min / median, its gap to S* p05, the anisotropy median,
 tracking p95 and max, the minimum S within 0.15 s of each corner, QP failures (braking ticks) and relaxed
 ticks, with the planning and ceiling times. ``--backend mujoco`` runs both on the MuJoCo backend (position
-servos, physics) instead of the perfect plant (q ← command.q); ``both`` runs both. ``--json`` prints
+servos with the command's velocity feed-forward, physics, 0.5 s of settling at the start first) instead of the
+perfect plant (q ← command.q); ``both`` runs both. ``--json`` prints
 {"paths": [{"name", "s_ceiling_p05", "plan": {...}, "reactive": {...}, ...}]}, keys below.
 """
 
@@ -39,8 +40,7 @@ from wbc.tracking import PathTracker, track
 
 SIDE = "left"
 TABLE = Path(__file__).resolve().parent.parent / "scenarios" / "obstacles" / "table.toml"
-KEYS = ("s_index_p05", "s_index_min", "s_index_median", "anisotropy_median", "tracking_p95_m", "tracking_max_m",
-        "corner_s_min", "qp_failures", "relaxed_ticks")
+SETTLE = 0.5  # s the MuJoCo robot holds the path's start before it (the servos sag when switched on)
 
 
 def make_path(name: str, robot: RobotModel, scene: Scene) -> PathSamples:
@@ -84,10 +84,10 @@ def run_path(name: str, backends: tuple[str, ...], ceiling_step: float) -> dict[
             if backend_name == "perfect":
                 record = track(tracker)
             else:
-                with MujocoBackend(robot, obstacles) as backend:
+                with MujocoBackend(robot, obstacles, velocity_feedforward=True) as backend:
                     backend.place(start_q)
                     backend.enable()
-                    record = track(tracker, backend)
+                    record = track(tracker, backend, settle=SETTLE)
             metrics = record.metrics(path.corners)
             metrics["s_gap_p05"] = out["s_ceiling_p05"] - metrics["s_index_p05"]
             out[mode if backend_name == "perfect" else f"{mode}_{backend_name}"] = metrics

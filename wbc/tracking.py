@@ -123,6 +123,7 @@ class PathTracker:
         self.controller = Controller(robot, tasks, standard_constraints(robot, controller_config, scene),
                                      config=controller_config)
         self.dt = self.controller.dt
+        self.start_time = 0.0  # the state time (s) at which the path starts; before it the path holds its start
 
     def set_targets(self, t: float) -> None:
         """Every task's target for time t (s)."""
@@ -137,8 +138,8 @@ class PathTracker:
             self.reference.set_target(q_plan, velocity=dq_plan)
 
     def tick(self, state: RobotState) -> Command:
-        """Targets at the state's time, then one controller tick (never raises)."""
-        self.set_targets(state.t)
+        """Targets at the state's time on the path, then one controller tick (never raises)."""
+        self.set_targets(state.t - self.start_time)
         return self.controller.tick(state)
 
 
@@ -178,31 +179,35 @@ class TrackingRecord:
                 "braking_ticks": int(self.braking.sum())}
 
 
-def track(tracker: PathTracker, backend: Backend | None = None, duration: float | None = None) -> TrackingRecord:
+def track(tracker: PathTracker, backend: Backend | None = None, duration: float | None = None,
+          settle: float = 0.0) -> TrackingRecord:
     """Run ``tracker`` over its path (``duration`` s, default the path's) on a perfect plant (``backend``
     None: the next state is the command's q, dq at its time) or a connected ``backend`` (stepped as fast as
-    possible; the caller places it at the tracker's start and enables it)."""
+    possible; the caller places it at the tracker's start and enables it). ``settle`` s of holding the path's
+    start come first (a physical plant sags under gravity when its servos switch on), not recorded."""
     robot, path, dt = tracker.robot, tracker.path, tracker.dt
     frame = robot.hand_frame(tracker.side)
     duration = path.duration if duration is None else duration
-    ticks = round(duration / dt) + 1
+    first = round(settle / dt)
+    tracker.start_time = first * dt
     t_rec, hand, target, s_index, aniso, braking = [], [], [], [], [], []
     state = RobotState(t=0.0, q=tracker.q_start.copy(), dq=np.zeros(robot.nv))
-    for k in range(ticks):
+    for k in range(first + round(duration / dt) + 1):
         if backend is not None:
             backend.advance(k * dt)
             state = backend.read_state()
         command = tracker.tick(state)
-        robot.update(state.q)
-        position, _, axis = path.at(state.t)
-        J_v = robot.hand_jacobian(tracker.side)[:3]
-        ellipsoid = major_axis(J_v, axis)
-        t_rec.append(state.t)
-        hand.append(robot.position(frame))
-        target.append(position)
-        s_index.append(min(1.0, abs(float(ellipsoid.direction @ axis))))
-        aniso.append(ellipsoid.anisotropy)
-        braking.append(command.braking)
+        if k >= first:
+            robot.update(state.q)
+            t_path = state.t - tracker.start_time
+            position, _, axis = path.at(t_path)
+            ellipsoid = major_axis(robot.hand_jacobian(tracker.side)[:3], axis)
+            t_rec.append(t_path)
+            hand.append(robot.position(frame))
+            target.append(position)
+            s_index.append(min(1.0, abs(float(ellipsoid.direction @ axis))))
+            aniso.append(ellipsoid.anisotropy)
+            braking.append(command.braking)
         if backend is not None:
             backend.send(command)
         else:

@@ -106,17 +106,23 @@ class MujocoBackend(Backend):
         robot: a ``RobotModel`` or a robot name / folder (its ``mjcf`` is simulated).
         obstacles: static obstacles to add to the scene (see ``add_obstacles``).
         viewer: open an interactive passive viewer (needs a display).
+        velocity_feedforward: the servos also take the command's velocity (``send``): kp(q* − q) + kv(q̇* − q̇)
+            instead of kp(q* − q) − kv·q̇, which lags a moving target by kv/kp seconds of its motion (20 ms on
+            the arms, 38 ms on the hip of humanoid15). Off by default: a position-mode servo bus takes positions
+            only, and the two backends then behave alike.
     """
 
     simulated = True
 
     def __init__(
-        self, robot: RobotModel | str = "humanoid15", obstacles: Iterable[Any] = (), viewer: bool = False
+        self, robot: RobotModel | str = "humanoid15", obstacles: Iterable[Any] = (), viewer: bool = False,
+        velocity_feedforward: bool = False,
     ) -> None:
         robot = robot if isinstance(robot, RobotModel) else RobotModel(robot)
         super().__init__(robot, robot.limits.q_min, robot.limits.q_max)
         self.obstacles = list(obstacles)
         self.use_viewer = viewer
+        self.velocity_feedforward = velocity_feedforward
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._viewer = None
@@ -140,6 +146,9 @@ class MujocoBackend(Backend):
         self._actuator = np.array([actuated[j] for j in range(self.nq)])  # q index -> actuator index
         self._gain0 = model.actuator_gainprm.copy()
         self._bias0 = model.actuator_biasprm.copy()
+        # With velocity_feedforward the position servo's kp(ctrl − q) − kv·q̇ gets ctrl = q* + (kv/kp)·q̇*.
+        acts = self._actuator[self.joint_index]
+        self._lead = -self._bias0[acts, 2] / self._gain0[acts, 0]
         key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, self.robot.description.home_keyframe)
         if key < 0:
             raise ConfigError(f"{self.robot.description.mjcf_path}: no keyframe "
@@ -201,7 +210,11 @@ class MujocoBackend(Backend):
     def send(self, command: Command) -> None:
         _, data = self._require()
         q, self._wheels = self.clamp(command)
-        data.ctrl[self._actuator[self.joint_index]] = q[self.joint_index]
+        dq = np.asarray(command.dq, dtype=float)
+        lead = 0.0
+        if self.velocity_feedforward and dq.shape == q.shape and np.all(np.isfinite(dq)):
+            lead = self._lead * dq[self.joint_index]
+        data.ctrl[self._actuator[self.joint_index]] = q[self.joint_index] + lead
 
     # -- torque --------------------------------------------------------------------------------------
 
