@@ -75,5 +75,5 @@ def test_bad_tracker_inputs_name_the_field(robot, planned):
         TrackingConfig(correction_share=2.0)
     with pytest.raises(InputError, match="preview"):
         TrackingConfig(preview=-1)
-    with pytest.raises(InputError, match="plan.side"):
+    with pytest.raises(InputError, match=r"plan\.side"):
         PathTracker(robot, "right", path, plan)
