@@ -50,16 +50,21 @@ class Ceiling:
 
 
 def maximise_similarity(problem: HandProblem, p_target: np.ndarray, x0: np.ndarray,
-                        step: np.ndarray | None = None, max_iterations: int = 60) -> Optimum | None:
+                        step: np.ndarray | None = None, max_iterations: int = 60,
+                        toward: np.ndarray | None = None) -> Optimum | None:
     """The local maximum of S from x0 (m,) with the hand at ``p_target`` (3,) (module docstring), or None
     when SLSQP ends off the path or inside the clearance. ``step`` (m,): search only within x0 ± step (the
-    joints' reach over a time step, for the planner's continuations)."""
+    joints' reach over a time step, for the planner's continuations). ``toward`` (m,): instead of S, the
+    configuration nearest to it under the same constraints (min ‖x − toward‖², the planner's repair)."""
 
     def value(x: np.ndarray) -> float:
-        return problem.evaluate(x).e
+        if toward is None:
+            return problem.evaluate(x).e
+        d = x - toward
+        return float(d @ d)
 
     def gradient(x: np.ndarray) -> np.ndarray:
-        return problem.evaluate(x).de
+        return problem.evaluate(x).de if toward is None else 2.0 * (x - toward)
 
     constraints = [{"type": "eq", "fun": lambda x: problem.evaluate(x).position - p_target,
                     "jac": lambda x: problem.evaluate(x).J_v}]

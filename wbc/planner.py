@@ -321,6 +321,26 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], budget: np.ndarray) -> tu
     return xs, int(over.any(axis=1).sum())
 
 
+def repair_sequence(problem: HandProblem, positions: np.ndarray, axes: np.ndarray, xs: np.ndarray,
+                    budget: np.ndarray) -> tuple[np.ndarray, int]:
+    """The sequence xs (K, m) with every step beyond its reach (``budget`` (K − 1, m)) replaced: from the last
+    knot within reach, each next knot is the configuration on the path within one step's reach nearest to the
+    sequence's own (``maximise_similarity(toward=...)``), until the sequence is within reach again. Returns the
+    repaired sequence and the number of steps still beyond reach (where no step on the path was found)."""
+    out = xs.copy()
+    left = 0
+    for k in range(len(out) - 1):
+        if np.all(np.abs(out[k + 1] - out[k]) <= budget[k] * (1.0 + REACH_TOLERANCE)):
+            continue
+        problem.set_axis(axes[k + 1])
+        step = maximise_similarity(problem, positions[k + 1], out[k], budget[k], toward=xs[k + 1])
+        if step is None:
+            left += 1
+        else:
+            out[k + 1] = step.x
+    return out, left
+
+
 def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray) -> np.ndarray:
     """The knots' sequence xs (K, m) at times t (K,) smoothed joint by joint into the acceleration limits
     (m,): scipy's smoothing spline of each joint with the least smoothing λ whose second derivative stays
@@ -395,6 +415,8 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     budget = step_budget(t[knots], speed, accel)
     layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, budget, config.tracks)
     xs, over_budget = choose_sequence(layers, budget)
+    if over_budget:
+        xs, over_budget = repair_sequence(problem, positions[knots], axes[knots], xs, budget)
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
     dense = CubicSpline(t, x_dense, bc_type="clamped")  # at rest at both ends (``step_budget``)
