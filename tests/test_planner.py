@@ -11,8 +11,9 @@ import pytest
 
 from wbc.controller import ObstacleConfig
 from wbc.errors import ConfigError
+from wbc.ik import HandProblem
 from wbc.paths import spline_path
-from wbc.planner import PlannerConfig, load_plan, plan_path
+from wbc.planner import PlannerConfig, load_plan, plan_path, repair_sequence, step_budget
 
 CONFIG = PlannerConfig(random_starts=2, restart_every=5)
 HOME_HAND = np.array([0.412, 0.196, 1.006])  # the left hand at home, m
@@ -106,3 +107,31 @@ def test_malformed_plan_file_is_a_config_error_naming_the_key(plans, tmp_path, e
 def test_planner_config_rejects_values_out_of_range(field, value):
     with pytest.raises(ConfigError, match=f"^{field} = "):
         PlannerConfig(**{field: value})
+
+
+def test_step_budget_ramps_from_and_to_rest():
+    t = np.linspace(0.0, 1.0, 11)
+    speed, accel = np.array([1.0, 2.0]), np.array([4.0, 4.0])
+    budget = step_budget(t, speed, accel)
+    h = 0.1
+    np.testing.assert_allclose(budget[0], np.minimum(speed, accel * h / 2) * h)
+    np.testing.assert_allclose(budget[-1], budget[0])
+    np.testing.assert_allclose(budget[5], np.minimum(speed, accel * 0.45) * h)  # the middle step: the speed cap
+    assert np.all(budget <= speed * h + 1e-12)
+
+
+def test_repair_puts_every_step_within_reach_and_on_the_path(robot, plans):
+    """A sequence with one knot moved 0.5 rad off (a jump no joint can make in a step) is repaired: every step
+    within its reach, every knot's hand on the path."""
+    path, plan, _ = plans["free"]
+    problem = HandProblem(robot, "left", robot.q_home)
+    knots = np.arange(0, path.t.size, 10)
+    xs = plan.q[knots][:, problem.columns].copy()
+    xs[len(knots) // 2] += 0.5
+    budget = step_budget(path.t[knots], 0.6 * robot.limits.velocity[problem.columns],
+                         0.3 * robot.limits.acceleration[problem.columns])
+    repaired, left = repair_sequence(problem, path.position[knots], path.axis[knots], xs, budget)
+    assert left == 0
+    assert np.all(np.abs(np.diff(repaired, axis=0)) <= budget * (1 + 1e-6))
+    for x, p in zip(repaired, path.position[knots], strict=True):
+        assert np.linalg.norm(problem.evaluate(x).position - p) < 1e-4
