@@ -51,6 +51,8 @@ from wbc.robot import Chain, RobotModel
 SMOOTHING_BISECTIONS = 12
 # μ of the projection's damped steps (rad⁻² against m⁻²): 1 mrad of joint motion weighs as 1 µm of hand error.
 PROJECTION_DAMPING = 1e-6
+# Rounds of smoothing the knots' sequence and projecting it back onto the path before the dense plan.
+SMOOTHING_ROUNDS = 10
 # Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
 # in the smoothing spline's fit (the interior knots weigh 1): the plan starts and ends at rest.
 REST_KNOTS, REST_WEIGHT = 3, 1e3
@@ -417,6 +419,9 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     xs, over_budget = choose_sequence(layers, budget)
     if over_budget:
         xs, over_budget = repair_sequence(problem, positions[knots], axes[knots], xs, budget)
+    for _ in range(SMOOTHING_ROUNDS):  # smoothing moves the hand off the path, projecting moves it back
+        xs = project_on_path(problem, positions[knots], np.clip(smooth_sequence(t[knots], xs, accel, t[knots]),
+                                                                problem.lower, problem.upper))
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
     dense = CubicSpline(t, x_dense, bc_type="clamped")  # at rest at both ends (``step_budget``)
