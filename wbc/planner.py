@@ -3,7 +3,7 @@ closely as the joints' speeds allow, with the hand on the path, within the joint
 (docs/method.md 14).
 
 A myopic controller cannot anticipate a turn: the arm must already be in the right region of its null space
-when the desired axis turns. The plan is made in four steps:
+when the desired axis turns. The plan is made in five steps:
 
 1. **Knots.** Times along the path, at most ``knot_spacing`` apart and closer where the desired axis turns
    fast (at most ``max_axis_turn`` between knots).
@@ -15,9 +15,12 @@ when the desired axis turns. The plan is made in four steps:
 3. **A dynamic programme** picks one candidate per knot under that reach, minimising the squared gaps of S to
    the best candidate of each knot (``knot_cost``). Where the best sequence must switch branches, it can only
    do so through candidates within reach, so the switch starts early enough for the limits.
-4. **Smoothing.** Each joint of the chosen sequence becomes scipy's smoothing spline with the least smoothing
-   that keeps its acceleration within ``acceleration_share``·a_max (``smooth_sequence``); every dense sample
-   is then moved the least onto the path (``project_on_path``), and q̇(t) is the clamped spline's derivative.
+4. **Repair** of a step the programme had to take beyond reach: steps on the path within reach toward the
+   sequence until it is rejoined (``repair_sequence``).
+5. **Smoothing.** Each joint of the chosen sequence becomes scipy's smoothing spline with the least smoothing
+   that keeps its acceleration within ``acceleration_share``·a_max (``smooth_sequence``), alternated with
+   projections of the knots back onto the path; every dense sample is then moved the least onto the path
+   (``project_on_path``), and q̇(t) is the clamped spline's derivative.
 
 Why this split: the dynamic programme is global over the branches the search finds (a local optimiser over
 the whole path stays on the branch it starts in, and one tried here, SLSQP over windows of knots, gained
