@@ -135,3 +135,17 @@ def test_repair_puts_every_step_within_reach_and_on_the_path(robot, plans):
     assert np.all(np.abs(np.diff(repaired, axis=0)) <= budget * (1 + 1e-6))
     for x, p in zip(repaired, path.position[knots], strict=True):
         assert np.linalg.norm(problem.evaluate(x).position - p) < 1e-4
+
+
+def test_a_path_that_starts_moving_is_planned_moving(robot, tmp_path):
+    """Samples of a hand already moving at t = 0 (a file's path): the plan starts moving with it, within the
+    acceleration limits (a plan held at rest at its start would need a jump of acceleration there)."""
+    from wbc.paths import load_path
+
+    file = tmp_path / "moving.csv"
+    file.write_text("t,x,y,z\n0,0.412,0.196,1.006\n0.5,0.43,0.21,1.03\n1.0,0.45,0.22,1.06\n")
+    path = load_path(file)
+    assert np.linalg.norm(path.velocity[0]) > 0.01
+    plan = plan_path(robot, "left", path, robot.q_home, None, CONFIG)
+    assert plan.info["max_acceleration_ratio"] <= 1.0
+    assert np.linalg.norm(plan.dq[0]) > 0.0

@@ -54,6 +54,8 @@ from wbc.robot import Chain, RobotModel
 SMOOTHING_BISECTIONS = 12
 # μ of the projection's damped steps (rad⁻² against m⁻²): 1 mrad of joint motion weighs as 1 µm of hand error.
 PROJECTION_DAMPING = 1e-6
+# A path sample slower than this (m/s) is at rest.
+AT_REST = 1e-6
 # Rounds of smoothing the knots' sequence and projecting it back onto the path before the dense plan.
 SMOOTHING_ROUNDS = 10
 # Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
@@ -427,7 +429,9 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
                                                                 problem.lower, problem.upper))
     x_smooth = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
-    dense = CubicSpline(t, x_dense, bc_type="clamped")  # at rest at both ends (``step_budget``)
+    # at rest at an end where the path is (``step_budget``); a path given as moving samples keeps moving
+    ends = tuple("clamped" if np.linalg.norm(path.velocity[k]) < AT_REST else "not-a-knot" for k in (0, -1))
+    dense = CubicSpline(t, x_dense, bc_type=ends)
     q = np.repeat(problem.q_fixed[None, :], t.size, axis=0)
     dq = np.zeros_like(q)
     q[:, problem.columns], dq[:, problem.columns] = x_dense, dense(t, 1)
