@@ -348,32 +348,40 @@ def repair_sequence(problem: HandProblem, positions: np.ndarray, axes: np.ndarra
     return out, left
 
 
-def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray) -> np.ndarray:
+def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_dense: np.ndarray,
+                    lam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The knots' sequence xs (K, m) at times t (K,) smoothed joint by joint into the acceleration limits
     (m,): scipy's smoothing spline of each joint with the least smoothing λ whose second derivative stays
-    within the limit on ``t_dense`` (bisection on log λ); returns the smoothed joints on t_dense (N, m).
-    The sequence is extended at rest by ``REST_KNOTS`` knots at each end, so the plan starts and ends at
-    rest (the path does)."""
+    within the limit on ``t_dense`` (bisection on log λ), or with the given ``lam`` (m,) (0: interpolation).
+    Returns the smoothed joints on t_dense (N, m) and the λ used (m,). The sequence is extended at rest by
+    ``REST_KNOTS`` knots at each end, so the plan starts and ends at rest (the path does)."""
     h = float(np.median(np.diff(t)))
     pad = h * np.arange(1, REST_KNOTS + 1)
     t_ext = np.concatenate((t[0] - pad[::-1], t, t[-1] + pad))
     x_ext = np.concatenate((np.repeat(xs[:1], REST_KNOTS, axis=0), xs, np.repeat(xs[-1:], REST_KNOTS, axis=0)))
     w = np.concatenate((np.full(REST_KNOTS, REST_WEIGHT), np.ones(t.size), np.full(REST_KNOTS, REST_WEIGHT)))
-    out = np.empty((t_dense.size, xs.shape[1]))
+    out, used = np.empty((t_dense.size, xs.shape[1])), np.zeros(xs.shape[1])
     for j in range(xs.shape[1]):
+        if lam is not None:
+            used[j] = lam[j]
+            spline = (make_smoothing_spline(t_ext, x_ext[:, j], w, lam=lam[j]) if lam[j] > 0.0
+                      else CubicSpline(t_ext, x_ext[:, j]))
+            out[:, j] = spline(t_dense)
+            continue
         spline = CubicSpline(t_ext, x_ext[:, j])
         if np.abs(spline(t_dense, 2)).max() > acceleration[j]:
             lo, hi = -12.0, 3.0  # log10 λ
             spline = make_smoothing_spline(t_ext, x_ext[:, j], w, lam=10.0**hi)
+            used[j] = 10.0**hi
             for _ in range(SMOOTHING_BISECTIONS):
                 mid = 0.5 * (lo + hi)
                 trial = make_smoothing_spline(t_ext, x_ext[:, j], w, lam=10.0**mid)
                 if np.abs(trial(t_dense, 2)).max() > acceleration[j]:
                     lo = mid
                 else:
-                    hi, spline = mid, trial
+                    hi, spline, used[j] = mid, trial, 10.0**mid
         out[:, j] = spline(t_dense)
-    return out
+    return out, used
 
 
 def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray, steps: int = 5) -> np.ndarray:
@@ -424,10 +432,11 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     xs, over_budget = choose_sequence(layers, budget)
     if over_budget:
         xs, over_budget = repair_sequence(problem, positions[knots], axes[knots], xs, budget)
+    lam = None  # the first round's λ, kept for the others (the bisection is most of a round's time)
     for _ in range(SMOOTHING_ROUNDS):  # smoothing moves the hand off the path, projecting moves it back
-        xs = project_on_path(problem, positions[knots], np.clip(smooth_sequence(t[knots], xs, accel, t[knots]),
-                                                                problem.lower, problem.upper))
-    x_smooth = smooth_sequence(t[knots], xs, accel, t)
+        x_knots, lam = smooth_sequence(t[knots], xs, accel, t[knots], lam)
+        xs = project_on_path(problem, positions[knots], np.clip(x_knots, problem.lower, problem.upper))
+    x_smooth, _ = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
     # at rest at an end where the path is (``step_budget``); a path given as moving samples keeps moving
     ends = tuple("clamped" if np.linalg.norm(path.velocity[k]) < AT_REST else "not-a-knot" for k in (0, -1))
