@@ -57,7 +57,7 @@ PROJECTION_DAMPING = 1e-6
 # A path sample slower than this (m/s) is at rest.
 AT_REST = 1e-6
 # Rounds of smoothing the knots' sequence and projecting it back onto the path before the dense plan.
-SMOOTHING_ROUNDS = 10
+SMOOTHING_ROUNDS, SMOOTHING_REFIT = 10, 2
 # Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
 # in the smoothing spline's fit (the interior knots weigh 1): the plan starts and ends at rest.
 REST_KNOTS, REST_WEIGHT = 3, 1e3
@@ -432,9 +432,10 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     xs, over_budget = choose_sequence(layers, budget)
     if over_budget:
         xs, over_budget = repair_sequence(problem, positions[knots], axes[knots], xs, budget)
-    lam = None  # the first round's λ, kept for the others (the bisection is most of a round's time)
-    for _ in range(SMOOTHING_ROUNDS):  # smoothing moves the hand off the path, projecting moves it back
-        x_knots, lam = smooth_sequence(t[knots], xs, accel, t[knots], lam)
+    lam = None
+    for k in range(SMOOTHING_ROUNDS):  # smoothing moves the hand off the path, projecting moves it back
+        # λ found afresh every ``SMOOTHING_REFIT`` rounds and kept in between: the bisection is most of a round
+        x_knots, lam = smooth_sequence(t[knots], xs, accel, t[knots], None if k % SMOOTHING_REFIT == 0 else lam)
         xs = project_on_path(problem, positions[knots], np.clip(x_knots, problem.lower, problem.upper))
     x_smooth, _ = smooth_sequence(t[knots], xs, accel, t)
     x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
