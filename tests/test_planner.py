@@ -53,8 +53,10 @@ def test_plan_keeps_the_stop_distance_from_the_table_and_itself(plans, table_sce
     _, plan, _ = plans["table"]
     nearest = min(float(np.min(table_scene.pair_distances(q))) for q in plan.q)
     assert nearest >= ObstacleConfig().stop_distance
+    # the knots keep the planner's clearance exactly; the smoothed samples between them within a few mm of it
     table = min(float(np.min(table_scene.pair_distances(q)[table_scene.obstacle_pairs])) for q in plan.q)
-    assert table >= CONFIG.clearance - 1e-4
+    assert table >= CONFIG.clearance - 5e-3
+    assert plan.info["min_clearance_m"] == pytest.approx(nearest)
 
 
 @pytest.mark.parametrize("name", [

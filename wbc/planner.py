@@ -452,6 +452,8 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     plan.info = {"knots": int(knots.size), "over_budget_steps": over_budget,
                  "max_velocity_ratio": float((np.abs(dq[:, problem.columns]) / lim.velocity[problem.columns]).max()),
                  "max_acceleration_ratio": float((np.abs(ddq) / lim.acceleration[problem.columns]).max())}
+    if scene is not None:  # the knots keep ``clearance``; the smoothed samples between them may come closer
+        plan.info["min_clearance_m"] = float(min(np.min(scene.pair_distances(qk)) for qk in q))
     return plan
 
 
