@@ -88,7 +88,7 @@ class PlannerConfig:
     velocity_share: float = 0.6
     acceleration_share: float = 0.3
     limit_margin: float = 0.03
-    clearance: float = 0.025
+    clearance: float = 0.03
     random_starts: int = 4
     restart_every: int = 10
     keep: int = 4
