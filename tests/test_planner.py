@@ -62,8 +62,8 @@ def test_plan_keeps_the_stop_distance_from_the_table_and_itself(plans, table_sce
 @pytest.mark.parametrize("name", [
     "free",
     pytest.param("table", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured S p05 0.68 against S* p05 0.82: the plan starts on the best branch (S 0.84) and slides to "
-        "0.68 by the end, while S* stays 0.82-0.87 on branches beyond the joints' reach (method.md 14)"))),
+        "measured S p05 0.61 against S* p05 0.82: the plan starts at S 0.61 and climbs to 0.83, while S* is "
+        "0.82-0.87 on branches beyond the joints' reach from rest (method.md 14)"))),
 ])
 def test_plan_similarity_comes_close_to_the_ceiling(plans, name):
     _, plan, _ = plans[name]
