@@ -42,7 +42,7 @@ from scipy.interpolate import CubicSpline, make_smoothing_spline
 from scipy.optimize import lsq_linear
 
 from wbc.analysis.extended import conventional_and_proposed
-from wbc.analysis.similarity import major_axis
+from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.ceiling import Ceiling, Optimum, distinct, maximise_similarity, static_ceiling
 from wbc.errors import ConfigError, InputError
 from wbc.fields import integer, number, parse_json, read_text, shown
@@ -304,14 +304,11 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], budget: np.ndarray) -> tu
     with each joint's step between knots k, k+1 within budget[k] (m,); a step beyond it costs 1000 (1 + the
     largest excess ratio), so a sequence always exists. Returns the sequence and its number of over-budget
     steps."""
-    optima = layers
-    K = len(optima)
-    cost = [knot_cost(list(layer)) for layer in optima]
+    K = len(layers)
+    cost = [knot_cost(list(layer)) for layer in layers]
     total, back = [cost[0]], []
     for k in range(1, K):
-        prev = np.array([o.x for o in optima[k - 1]])
-        here = np.array([o.x for o in optima[k]])
-        ratio = (np.abs(here[:, None, :] - prev[None, :, :]) / budget[k - 1]).max(axis=2)  # (here, prev)
+        ratio = _reach_ratio(list(layers[k]), list(layers[k - 1]), budget[k - 1])  # (here, prev)
         # over budget: only where no candidate is within reach (a failed continuation), and then dearly
         excess = np.maximum(ratio - 1.0 - REACH_TOLERANCE, 0.0)
         step = total[-1][None, :] + np.where(excess > 0.0, 1e3 * (1.0 + excess), 0.0) + 1e-3 * ratio
@@ -323,7 +320,7 @@ def choose_sequence(layers: list[tuple[Optimum, ...]], budget: np.ndarray) -> tu
         j = int(back[k][j])
         chosen.append(j)
     chosen.reverse()
-    xs = np.array([optima[k][j].x for k, j in enumerate(chosen)])
+    xs = np.array([layers[k][j].x for k, j in enumerate(chosen)])
     over = np.abs(np.diff(xs, axis=0)) / budget > 1.0 + REACH_TOLERANCE
     return xs, int(over.any(axis=1).sum())
 
@@ -473,8 +470,7 @@ def measure(robot: RobotModel, side: str, t: np.ndarray, q: np.ndarray, dq: np.n
         J = robot.jacobian(frame)[:, columns]
         hand[k] = robot.position(frame)
         axis = major_axis(J[:3], axes[k])
-        s_index[k], aniso[k] = min(1.0, abs(float(axis.direction @ axes[k]) / np.linalg.norm(axes[k]))), \
-            axis.anisotropy
+        s_index[k], aniso[k] = similarity_index(axes[k], axis.direction), axis.anisotropy
         d = dJ = None
         if scene is not None:
             query = scene.query_current()

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wbc.analysis.similarity import major_axis
+from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.backends.base import Backend
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import InputError
@@ -205,7 +205,7 @@ def track(tracker: PathTracker, backend: Backend | None = None, duration: float 
             t_rec.append(t_path)
             hand.append(robot.position(frame))
             target.append(position)
-            s_index.append(min(1.0, abs(float(ellipsoid.direction @ axis))))
+            s_index.append(similarity_index(axis, ellipsoid.direction))
             aniso.append(ellipsoid.anisotropy)
             braking.append(command.braking)
         if backend is not None:
