@@ -6,7 +6,11 @@ command lands on the target at t + dt (method.md 10), and runs ``Controller.tick
 
 - the hand's ``FrameTask`` (position) toward the path, with the path velocity as feed-forward;
 - plan mode: a joint-reference ``PostureTask`` over the hand's chain toward q_plan(t), with q̇_plan(t) as
-  feed-forward; the ``EllipsoidAlignmentTask`` as a weak correction (``correction_share`` of its weights);
+  feed-forward; the ``EllipsoidAlignmentTask`` as a weak correction (``correction_share`` of its weights).
+  Both are light beside the hand: 0.3 rad² of reference weight makes a 0.2 rad departure from the plan cost
+  what ~3.5 mm of hand error does, so where a clearance damper or limit blocks the plan's motion the arm leaves
+  the plan, not the path (bench, perfect plant: reference 1.0 and correction 0.1 left two paths at 3.7 and
+  9.7 mm p95; 0.3 and 0.03 keep all ten within 1.9 mm p95 and 2.3 mm max, S p05 within 0.01 of before);
 - reactive mode: the alignment task at full weight, its direction the path axis blended with a preview of the
   next axes (``preview`` of them, ``preview_step`` apart);
 - a posture holding every other joint at the start configuration, the base held (a heavy posture on the
@@ -51,12 +55,12 @@ class TrackingConfig:
 
     hand_weight: float = 1e3
     hand_gain: float = 0.1
-    reference_weight: float = 1.0
+    reference_weight: float = 0.3
     reference_gain: float = 0.1
     axis_weight: float = 1.0
     elongation_weight: float = 1.0
     rho_target: float = 0.7
-    correction_share: float = 0.1
+    correction_share: float = 0.03
     preview: int = 5
     preview_step: float = 0.05
     posture_weight: float = 1e-3
