@@ -41,7 +41,10 @@ def test_plan_holds_the_hand_on_the_path_within_the_joint_limits(robot, plans, n
     lim = robot.limits
     assert np.all((lim.q_min <= plan.q) & (plan.q <= lim.q_max))
     assert np.all(np.abs(plan.dq) <= lim.velocity)
+    # the acceleration from the samples themselves, not from the planner's spline
+    assert np.all(np.abs(np.gradient(plan.dq, plan.t, axis=0)) <= lim.acceleration)
     assert plan.info["max_velocity_ratio"] <= 1.0
+    assert plan.info["max_acceleration_ratio"] <= 1.0
 
 
 def test_plan_starts_and_ends_at_rest(plans):

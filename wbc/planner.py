@@ -58,9 +58,10 @@ PROJECTION_DAMPING = 1e-6
 AT_REST = 1e-6
 # Rounds of smoothing the knots' sequence and projecting it back onto the path before the dense plan.
 SMOOTHING_ROUNDS, SMOOTHING_REFIT = 10, 2
-# Knots at rest added before the start and after the end of the sequence before smoothing, and their weight
-# in the smoothing spline's fit (the interior knots weigh 1): the plan starts and ends at rest.
-REST_KNOTS, REST_WEIGHT = 3, 1e3
+# Knots mirrored about each end of the sequence before smoothing: the smoothing spline of data even about an
+# end has zero slope there, so the plan starts and ends at rest. (Knots held at the end value instead let the
+# spline cross the end at up to 0.07 rad/s, and the clamped dense plan then needed 3.5 a_max in its first tick.)
+REST_KNOTS = 3
 # Candidates closer than this (rad, max-norm) are one: far below a knot step's joint reach, so merging two
 # never breaks a sequence within reach.
 SAME_CANDIDATE = 1e-4
@@ -350,13 +351,13 @@ def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_d
     """The knots' sequence xs (K, m) at times t (K,) smoothed joint by joint into the acceleration limits
     (m,): scipy's smoothing spline of each joint with the least smoothing λ whose second derivative stays
     within the limit on ``t_dense`` (bisection on log λ), or with the given ``lam`` (m,) (0: interpolation).
-    Returns the smoothed joints on t_dense (N, m) and the λ used (m,). The sequence is extended at rest by
-    ``REST_KNOTS`` knots at each end, so the plan starts and ends at rest (the path does)."""
-    h = float(np.median(np.diff(t)))
-    pad = h * np.arange(1, REST_KNOTS + 1)
-    t_ext = np.concatenate((t[0] - pad[::-1], t, t[-1] + pad))
-    x_ext = np.concatenate((np.repeat(xs[:1], REST_KNOTS, axis=0), xs, np.repeat(xs[-1:], REST_KNOTS, axis=0)))
-    w = np.concatenate((np.full(REST_KNOTS, REST_WEIGHT), np.ones(t.size), np.full(REST_KNOTS, REST_WEIGHT)))
+    Returns the smoothed joints on t_dense (N, m) and the λ used (m,). The sequence is extended by the mirror
+    images of its ``REST_KNOTS`` first and last knots about its ends, so the plan starts and ends at rest."""
+    r = min(REST_KNOTS, t.size - 1)
+    head, tail = slice(r, 0, -1), slice(-2, -2 - r, -1)
+    t_ext = np.concatenate((2.0 * t[0] - t[head], t, 2.0 * t[-1] - t[tail]))
+    x_ext = np.concatenate((xs[head], xs, xs[tail]))
+    w = np.ones(t_ext.size)
     out, used = np.empty((t_dense.size, xs.shape[1])), np.zeros(xs.shape[1])
     for j in range(xs.shape[1]):
         if lam is not None:
@@ -383,12 +384,19 @@ def smooth_sequence(t: np.ndarray, xs: np.ndarray, acceleration: np.ndarray, t_d
 
 def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray, steps: int = 5) -> np.ndarray:
     """Each configuration xs (N, m) moved onto its hand position (N, 3) by ``steps`` Gauss–Newton steps, each
-    the smallest joint step Δx within the joint box that closes the linearised position error:
-    min ‖J_v Δx − (p − p(x))‖² + μ‖Δx‖² over lower − x ≤ Δx ≤ upper − x (scipy's bounded linear least
-    squares, μ = ``PROJECTION_DAMPING``). The least motion keeps the null-space choice, and with it S."""
+    the smallest joint step Δx within the joint limits that closes the linearised position error:
+    min ‖J_v Δx − (p − p(x))‖² + μ‖Δx‖² over q_min − x ≤ Δx ≤ q_max − x (scipy's bounded-variable least
+    squares, exact, μ = ``PROJECTION_DAMPING``). The least motion keeps the null-space choice, and with it S.
+
+    The box is the robot's limits, not the search's narrower ``limit_margin`` box (``plan_path`` keeps the
+    knots in that): the dense samples of a spline through the knots may graze the margin, and clipping them
+    onto it sample by sample put kinks into the dense plan, joint accelerations of up to 12 a_max."""
     out = np.array(xs, dtype=float)
     m = out.shape[1]
     damping = np.sqrt(PROJECTION_DAMPING) * np.eye(m)
+    limits = problem.robot.limits
+    lower, upper = limits.q_min[problem.columns], limits.q_max[problem.columns]
+    np.clip(out, lower, upper, out=out)
     for x, p in zip(out, positions, strict=True):
         for _ in range(steps):
             ev = problem.evaluate(x)
@@ -396,9 +404,9 @@ def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray,
             if np.linalg.norm(residual) < 1e-7:
                 break
             step = lsq_linear(np.vstack((ev.J_v, damping)), np.concatenate((residual, np.zeros(m))),
-                              bounds=(problem.lower - x, problem.upper - x))
+                              bounds=(lower - x, upper - x), method="bvls")
             x += step.x
-            np.clip(x, problem.lower, problem.upper, out=x)
+            np.clip(x, lower, upper, out=x)  # bvls may step round-off beyond a bound
     return out
 
 
@@ -435,7 +443,7 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
         x_knots, lam = smooth_sequence(t[knots], xs, accel, t[knots], None if k % SMOOTHING_REFIT == 0 else lam)
         xs = project_on_path(problem, positions[knots], np.clip(x_knots, problem.lower, problem.upper))
     x_smooth, _ = smooth_sequence(t[knots], xs, accel, t)
-    x_dense = project_on_path(problem, positions, np.clip(x_smooth, problem.lower, problem.upper))
+    x_dense = project_on_path(problem, positions, x_smooth)
     # at rest at an end where the path is (``step_budget``); a path given as moving samples keeps moving
     ends = tuple("clamped" if np.linalg.norm(path.velocity[k]) < AT_REST else "not-a-knot" for k in (0, -1))
     dense = CubicSpline(t, x_dense, bc_type=ends)
