@@ -378,9 +378,10 @@ def polyline_path(waypoints: np.ndarray, blend_radius: float = 0.02, speed: floa
 Place = Callable[[str, int], str]  # (field, sample index) -> where it is in the file, e.g. 'line 3: t' or 't[1]'
 
 
-def _dense(path: Path, t: np.ndarray, position: np.ndarray, axis: np.ndarray | None, place: Place,
-           dt: float) -> PathSamples:
-    """The samples of a file's dense path t (N,) s, positions (N, 3) m, axes (N, 3) or None (``load_path``)."""
+def _dense(path: str, t: np.ndarray, position: np.ndarray, axis: np.ndarray | None, place: Place,
+           dt: float, name: str) -> PathSamples:
+    """The samples of a file's dense path t (N,) s, positions (N, 3) m, axes (N, 3) or None (``load_path``);
+    ``path`` names the file in messages."""
     if t.size < 2:
         raise ConfigError(f"{path}: {t.size} sample(s): a path needs at least 2")
     if t[0] != 0.0:
@@ -400,7 +401,7 @@ def _dense(path: Path, t: np.ndarray, position: np.ndarray, axis: np.ndarray | N
         axis = _tangent(velocity) if axis is None else _nlerp(t, axis, at)
     except InputError as exc:
         raise ConfigError(f"{path}: {exc}") from None
-    return _samples(grid, dt, spline(at), velocity, spline(at, 2), axis, np.zeros(0), path.stem)
+    return _samples(grid, dt, spline(at), velocity, spline(at, 2), axis, np.zeros(0), name)
 
 
 def _read_csv(path: Path, text: str, dt: float) -> PathSamples:
@@ -432,13 +433,20 @@ def _read_csv(path: Path, text: str, dt: float) -> PathSamples:
         rows.append(row)
         line_of.append(line_number)
     data = np.array(rows).reshape(len(rows), len(columns))
-    return _dense(path, data[:, 0], data[:, 1:4], data[:, 4:] if len(columns) == 7 else None,
-                  lambda field, i: f"line {line_of[i]}: {field}", dt)
+    return _dense(str(path), data[:, 0], data[:, 1:4], data[:, 4:] if len(columns) == 7 else None,
+                  lambda field, i: f"line {line_of[i]}: {field}", dt, path.stem)
 
 
 def _read_json(path: Path, text: str, dt: float) -> PathSamples:
     """A JSON path file, dense or of waypoints (``load_path``)."""
-    top = Fields(parse_json(text, str(path)), str(path))
+    return parse_path(parse_json(text, str(path)), str(path), path.stem, dt)
+
+
+def parse_path(data: Any, source: str, name: str, dt: float = 0.01) -> PathSamples:
+    """A path from parsed data laid out as a JSON path file (``load_path``), e.g. a table of a scenario file;
+    ``source`` names where it is in messages, ``name`` names the path."""
+    top = Fields(data, source)
+    path = source
 
     def vectors(key: str) -> np.ndarray:
         value = top.get(key)
@@ -455,8 +463,8 @@ def _read_json(path: Path, text: str, dt: float) -> PathSamples:
         try:
             if "blend_radius" in top.data:
                 return polyline_path(waypoints, top.number("blend_radius", above=0.0), speed, acceleration, dt,
-                                     axes, path.stem)
-            return spline_path(waypoints, speed, acceleration, dt, axes, path.stem)
+                                     axes, name)
+            return spline_path(waypoints, speed, acceleration, dt, axes, name)
         except InputError as exc:
             raise ConfigError(f"{path}: {exc}") from None
     top.keys(("t", "position", "axis"), required=("t", "position"))
@@ -469,7 +477,7 @@ def _read_json(path: Path, text: str, dt: float) -> PathSamples:
     for key, value in (("position", position), ("axis", axis)):
         if value is not None and len(value) != t.size:
             raise ConfigError(f"{top.label(key)}: {len(value)} samples, expected {t.size} (one per t)")
-    return _dense(path, t, position, axis, lambda field, i: f"{field}[{i}]", dt)
+    return _dense(path, t, position, axis, lambda field, i: f"{field}[{i}]", dt, name)
 
 
 def load_path(path_file: str | Path, dt: float = 0.01) -> PathSamples:
