@@ -79,6 +79,47 @@ class TrackingConfig:
         integer(self.preview, "preview", at_least=0, error=InputError)
 
 
+class HandFollower:
+    """The tasks of one hand following a path (module docstring): its position ``FrameTask`` toward p(t) with
+    ṗ(t) as feed-forward, its ``EllipsoidAlignmentTask`` toward the path axis, and with a ``plan`` the
+    joint-reference ``PostureTask`` over the hand's hip + arm chain toward q_plan(t) with q̇_plan(t) as
+    feed-forward (the alignment task then at ``correction_share`` of its weights). ``tasks`` lists them for a
+    controller; ``set_targets(t)`` moves them to time t (s) on the path."""
+
+    def __init__(self, robot: RobotModel, side: str, path: PathSamples, plan: Plan | None = None,
+                 config: TrackingConfig | None = None) -> None:
+        if plan is not None and plan.side != side:
+            raise InputError(f"plan.side = {plan.side!r}: the tracker's hand is {side!r}")
+        self.robot, self.side, self.path, self.plan = robot, side, path, plan
+        self.config = config = config or TrackingConfig()
+        self.hand = FrameTask(robot, side, position_weight=config.hand_weight, orientation_weight=0.0,
+                              mode="position", gain=config.hand_gain, name=f"FrameTask({side})")
+        share = config.correction_share if plan is not None else 1.0
+        self.alignment = EllipsoidAlignmentTask(robot, side, axis_weight=share * config.axis_weight,
+                                                elongation_weight=share * config.elongation_weight,
+                                                rho_target=config.rho_target, gain=config.hand_gain)
+        self.tasks: list = [self.hand, self.alignment]
+        self.reference: PostureTask | None = None
+        if plan is not None:
+            chain = robot.chain_indices(side, Chain.HIP_ARM)
+            self.reference = PostureTask(robot, weight=config.reference_weight, target=plan.q[0],
+                                         joints=[robot.joint_names[i] for i in chain], gain=config.reference_gain,
+                                         name=f"PostureTask(plan {side})")
+            self.tasks.append(self.reference)
+
+    def set_targets(self, t: float) -> None:
+        """The tasks' targets at time t (s) on the path (before 0 and after its end: its ends, at rest)."""
+        position, velocity, axis = self.path.at(t)
+        self.hand.set_target(position, velocity=velocity)
+        preview = None
+        if self.plan is None and self.config.preview:
+            preview = [self.path.at(t + k * self.config.preview_step)[2] for k in range(1, self.config.preview + 1)]
+        self.alignment.set_direction(axis, preview)
+        if self.reference is not None and self.plan is not None:
+            q_plan, dq_plan = self.plan.at(t)
+            self.reference.set_target(q_plan, velocity=dq_plan)
+
+
 class PathTracker:
     """The hand ``side`` along ``path``, in plan mode when a ``plan`` is given, else reactive (module docstring).
 
@@ -95,34 +136,22 @@ class PathTracker:
                  controller_config: ControllerConfig | None = None, config: TrackingConfig | None = None) -> None:
         self.robot, self.side, self.path, self.plan = robot, side, path, plan
         self.config = config = config or TrackingConfig()
-        if plan is not None and plan.side != side:
-            raise InputError(f"plan.side = {plan.side!r}: the tracker's hand is {side!r}")
         if q_start is None:
             q_start = plan.q[0] if plan is not None else robot.q_home
         self.q_start = robot.check_q(q_start, "q_start").copy()
         self.mode = "plan" if plan is not None else "reactive"
+        self.follower = HandFollower(robot, side, path, plan, config)
+        self.hand, self.alignment, self.reference = self.follower.hand, self.follower.alignment, self.follower.reference
         chain = robot.chain_indices(side, Chain.HIP_ARM)
         base = robot.group_indices.get("base", np.zeros(0, dtype=int))
         others = [robot.joint_names[i] for i in range(robot.nv) if i not in set(chain) | set(base)]
-        self.hand = FrameTask(robot, side, position_weight=config.hand_weight, orientation_weight=0.0,
-                              mode="position", gain=config.hand_gain)
-        share = config.correction_share if plan is not None else 1.0
-        self.alignment = EllipsoidAlignmentTask(robot, side, axis_weight=share * config.axis_weight,
-                                                elongation_weight=share * config.elongation_weight,
-                                                rho_target=config.rho_target, gain=config.hand_gain)
         self.posture = PostureTask(robot, weight=config.posture_weight, target=self.q_start, joints=others,
                                    gain=config.posture_gain, name="PostureTask(others)")
-        tasks = [self.hand, self.alignment, self.posture, DampingTask(robot, config.damping)]
+        tasks = [*self.follower.tasks, self.posture, DampingTask(robot, config.damping)]
         if base.size:
             tasks.append(PostureTask(robot, weight=config.base_weight, target=self.q_start,
                                      joints=[robot.joint_names[i] for i in base], gain=config.posture_gain,
                                      name="PostureTask(base)"))
-        self.reference: PostureTask | None = None
-        if plan is not None:
-            self.reference = PostureTask(robot, weight=config.reference_weight, target=self.q_start,
-                                         joints=[robot.joint_names[i] for i in chain], gain=config.reference_gain,
-                                         name="PostureTask(plan)")
-            tasks.append(self.reference)
         controller_config = controller_config or ControllerConfig()
         self.controller = Controller(robot, tasks, standard_constraints(robot, controller_config, scene),
                                      config=controller_config)
@@ -131,15 +160,7 @@ class PathTracker:
 
     def set_targets(self, t: float) -> None:
         """Every task's target for time t (s)."""
-        position, velocity, axis = self.path.at(t)
-        self.hand.set_target(position, velocity=velocity)
-        preview = None
-        if self.plan is None and self.config.preview:
-            preview = [self.path.at(t + k * self.config.preview_step)[2] for k in range(1, self.config.preview + 1)]
-        self.alignment.set_direction(axis, preview)
-        if self.reference is not None and self.plan is not None:
-            q_plan, dq_plan = self.plan.at(t)
-            self.reference.set_target(q_plan, velocity=dq_plan)
+        self.follower.set_targets(t)
 
     def tick(self, state: RobotState) -> Command:
         """Targets at the state's time on the path, then one controller tick (never raises)."""
