@@ -10,6 +10,19 @@ stiff velocity actuators track. So the base obeys the non-holonomic constraint u
 (a few ms) and the casters are passive by construction (visual geoms only).
 
 Obstacles are added to the world as static geoms (contype 1, conaffinity 2: they collide with the robot).
+
+Objects are free bodies of one geom each (``add_objects``), put at their ``pos`` at connect; they collide with
+the robot, the obstacles (a cup stands on a table), each other and the world's planes (the floor). The hands
+are position-controlled and have no fingers, so a grasp cannot come from contact and friction: it is a weld
+equality between the hand's body and the object, declared inactive at connect (one per object and hand) and
+switched on by ``attach`` with the relative pose of that moment, so nothing jumps; ``detach`` switches it off
+and the object falls and settles under gravity and contact. Both hands may hold one object (two welds). While
+welded, an object does not collide with the hand that holds it: each hand's geoms carry their own contype
+bit (``HAND_CONTYPE``) instead of the robot's 2 and ``attach`` clears that bit from the object's conaffinity,
+so the weld never fights a contact of the grasp, while the object still touches the rest of the robot, the
+table and the floor. Contact bits (contype / conaffinity): robot 2 / 1, obstacles 1 / 2, hands 8 and 16 / 1,
+objects 4 / 31, planes of the world body get conaffinity 4 (they hold objects only).
+
 The simulation runs headless; ``viewer=True`` opens ``mujoco.viewer`` in passive mode and draws each hand's
 translational velocity-manipulability ellipsoid.
 """
@@ -36,6 +49,11 @@ _SHAPES = {
     "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
 }
 _SIZE_LEN = {"box": 3, "sphere": 1, "capsule": 2, "cylinder": 2}
+SIDES = ("left", "right")
+OBJECT_CONTYPE = 4
+HAND_CONTYPE = {"left": 8, "right": 16}
+OBJECT_CONAFFINITY = 1 | 2 | OBJECT_CONTYPE | HAND_CONTYPE["left"] | HAND_CONTYPE["right"]
+DEFAULT_OBJECT_MASS = 0.1  # kg
 _VIEWER_PERIOD = 1.0 / 60.0  # s between viewer refreshes
 ELLIPSOID_SCALE = 0.15  # m of drawn radius per (m/s) of hand speed at unit joint speed
 
@@ -46,6 +64,31 @@ def _field(obstacle: Any, key: str, default: Any = None) -> Any:
     return getattr(obstacle, key, default)
 
 
+def _geometry(kind: str, item: Any, i: int) -> tuple[str, str, np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(name, shape, size (3,) padded, pos (3,), quat (4,) unit or None)`` of an obstacle or object, validated;
+    errors name the ``kind``, the item and the field."""
+    name = str(_field(item, "name", f"{kind}_{i}"))
+    shape = _field(item, "shape", _field(item, "type"))
+    if shape not in _SHAPES:
+        raise InputError(f"{kind} {name!r}: shape = {shape!r}, expected one of {sorted(_SHAPES)}")
+    size = np.asarray(_field(item, "size", ()), dtype=float).ravel()
+    if size.size != _SIZE_LEN[shape] or not np.all(np.isfinite(size) & (size > 0)):
+        raise InputError(f"{kind} {name!r}: size = {size.tolist()}, expected {_SIZE_LEN[shape]} "
+                         f"positive numbers for a {shape}")
+    pos = np.asarray(_field(item, "pos", ()), dtype=float).ravel()
+    if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+        raise InputError(f"{kind} {name!r}: pos = {pos.tolist()}, expected 3 finite numbers")
+    quat = _field(item, "quat")
+    if quat is not None:
+        quat = np.asarray(quat, dtype=float).ravel()
+        norm = np.linalg.norm(quat) if quat.shape == (4,) and np.all(np.isfinite(quat)) else 0.0
+        if not norm > 1e-9:
+            raise InputError(f"{kind} {name!r}: quat = {quat.tolist()}, expected 4 finite numbers [w, x, y, z], "
+                             f"not all 0")
+        quat = quat / norm
+    return name, shape, np.resize(size, 3), pos, quat
+
+
 def add_obstacles(spec: mujoco.MjSpec, obstacles: Iterable[Any]) -> None:
     """Add static obstacle geoms to ``spec``'s world body.
 
@@ -54,27 +97,81 @@ def add_obstacles(spec: mujoco.MjSpec, obstacles: Iterable[Any]) -> None:
     (4,) [w, x, y, z] and ``name``.
     """
     for i, obstacle in enumerate(obstacles):
-        name = str(_field(obstacle, "name", f"obstacle_{i}"))
-        shape = _field(obstacle, "shape", _field(obstacle, "type"))
-        if shape not in _SHAPES:
-            raise InputError(f"obstacle {name!r}: shape = {shape!r}, expected one of {sorted(_SHAPES)}")
-        size = np.asarray(_field(obstacle, "size", ()), dtype=float).ravel()
-        if size.size != _SIZE_LEN[shape] or not np.all(np.isfinite(size) & (size > 0)):
-            raise InputError(f"obstacle {name!r}: size = {size.tolist()}, expected {_SIZE_LEN[shape]} "
-                             f"positive numbers for a {shape}")
-        pos = np.asarray(_field(obstacle, "pos", ()), dtype=float).ravel()
-        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-            raise InputError(f"obstacle {name!r}: pos = {pos.tolist()}, expected 3 finite numbers")
+        name, shape, size, pos, quat = _geometry("obstacle", obstacle, i)
         geom = spec.worldbody.add_geom()
         geom.name = name
         geom.type = _SHAPES[shape]
-        geom.size = np.resize(size, 3)
+        geom.size = size
         geom.pos = pos
-        quat = _field(obstacle, "quat")
         if quat is not None:
-            geom.quat = np.asarray(quat, dtype=float)
+            geom.quat = quat
         geom.contype, geom.conaffinity = 1, 2
         geom.rgba = [0.85, 0.35, 0.3, 0.6]
+
+
+def solid_inertia(shape: str, size: np.ndarray, mass: float) -> np.ndarray:
+    """Principal moments of inertia (3,) in kg m² of a uniform solid ``shape`` of MuJoCo half-sizes ``size``
+    (m) about its centre, in the geom frame (the axis of a capsule or cylinder is z).
+
+    The MJCF compiles with ``inertiafromgeom="false"``, so a free body's inertia is given explicitly.
+    """
+    if shape == "sphere":
+        return np.full(3, 0.4 * mass * size[0] ** 2)
+    if shape == "box":
+        a2, b2, c2 = np.square(size[:3])
+        return mass / 3.0 * np.array([b2 + c2, a2 + c2, a2 + b2])
+    r, h = size[0], size[1]  # radius, half-length of the cylinder part
+    if shape == "cylinder":
+        side = mass * (3 * r**2 + 4 * h**2) / 12.0
+        return np.array([side, side, 0.5 * mass * r**2])
+    # capsule: a cylinder and two hemispheres sharing the mass by volume, each hemisphere's centre of mass
+    # 3r/8 from its flat face and its own moment 83/320 m r² about a transverse axis there
+    cylinder, spheres = 2 * h, 4.0 / 3.0 * r
+    m_c, m_s = mass * cylinder / (cylinder + spheres), mass * spheres / (cylinder + spheres)
+    side = m_c * (3 * r**2 + 4 * h**2) / 12.0 + m_s * (83.0 / 320.0 * r**2 + (h + 3.0 * r / 8.0) ** 2)
+    return np.array([side, side, 0.5 * m_c * r**2 + 0.4 * m_s * r**2])
+
+
+def add_objects(spec: mujoco.MjSpec, objects: Iterable[Any]) -> list[str]:
+    """Add free objects to ``spec``'s world body; returns their names in order.
+
+    Each object is a mapping or an object with ``name``, ``shape`` and ``size`` (as ``add_obstacles``),
+    ``pos`` (3,) in m, optional ``quat`` (4,) [w, x, y, z], ``mass`` (kg, default ``DEFAULT_OBJECT_MASS``)
+    and ``rgba`` (4,) in [0, 1]. It becomes a body of that name with a free joint and a geom of that name
+    (contype ``OBJECT_CONTYPE``, conaffinity ``OBJECT_CONAFFINITY``), placed at ``pos`` in qpos0.
+    """
+    taken = {b.name for b in spec.bodies} | {g.name for g in spec.geoms} | {j.name for j in spec.joints}
+    names = []
+    for i, item in enumerate(objects):
+        name, shape, size, pos, quat = _geometry("object", item, i)
+        if not name or name in taken:
+            raise InputError(f"object {name!r}: name = {name!r}, expected a name no body, geom or joint of the "
+                             f"scene has")
+        raw_mass = _field(item, "mass", DEFAULT_OBJECT_MASS)
+        try:
+            mass = float(raw_mass)
+        except (TypeError, ValueError):
+            mass = np.nan
+        if not (np.isfinite(mass) and mass > 0):
+            raise InputError(f"object {name!r}: mass = {raw_mass!r}, expected a positive number of kg")
+        rgba = _field(item, "rgba", (0.25, 0.55, 0.85, 1.0))
+        rgba = np.asarray(rgba, dtype=float).ravel()
+        if rgba.shape != (4,) or not np.all((rgba >= 0) & (rgba <= 1)):
+            raise InputError(f"object {name!r}: rgba = {rgba.tolist()}, expected 4 numbers in [0, 1]")
+        body = spec.worldbody.add_body()
+        body.name, body.pos = name, pos
+        if quat is not None:
+            body.quat = quat
+        body.explicitinertial = True
+        body.ipos, body.iquat = np.zeros(3), [1.0, 0.0, 0.0, 0.0]  # the spec's unset ipos is not the origin
+        body.mass, body.inertia = mass, solid_inertia(shape, size, mass)
+        body.add_freejoint().name = name
+        geom = body.add_geom()
+        geom.name, geom.type, geom.size, geom.rgba = name, _SHAPES[shape], size, rgba
+        geom.contype, geom.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
+        taken.add(name)
+        names.append(name)
+    return names
 
 
 def hand_ellipsoids(
@@ -105,6 +202,7 @@ class MujocoBackend(Backend):
     Args:
         robot: a ``RobotModel`` or a robot name / folder (its ``mjcf`` is simulated).
         obstacles: static obstacles to add to the scene (see ``add_obstacles``).
+        objects: free objects the hands can carry (see ``add_objects``, ``attach``).
         viewer: open an interactive passive viewer (needs a display).
         velocity_feedforward: the servos also take the command's velocity (``send``): kp(q* − q) + kv(q̇* − q̇)
             instead of kp(q* − q) − kv·q̇, which lags a moving target by kv/kp seconds of its motion (20 ms on
@@ -116,11 +214,12 @@ class MujocoBackend(Backend):
 
     def __init__(
         self, robot: RobotModel | str = "humanoid15", obstacles: Iterable[Any] = (), viewer: bool = False,
-        velocity_feedforward: bool = False,
+        velocity_feedforward: bool = False, objects: Iterable[Any] = (),
     ) -> None:
         robot = robot if isinstance(robot, RobotModel) else RobotModel(robot)
         super().__init__(robot, robot.limits.q_min, robot.limits.q_max)
         self.obstacles = list(obstacles)
+        self.objects = list(objects)
         self.use_viewer = viewer
         self.velocity_feedforward = velocity_feedforward
         self.model: mujoco.MjModel | None = None
@@ -130,15 +229,38 @@ class MujocoBackend(Backend):
     # -- lifecycle -----------------------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Compile the scene, put the robot at its home keyframe, torque off."""
+        """Compile the scene, put the robot at its home keyframe and the objects at their ``pos``, torque off."""
         spec = mujoco.MjSpec.from_file(str(self.robot.description.mjcf_path))
         add_obstacles(spec, self.obstacles)
+        object_names = add_objects(spec, self.objects)
+        hands = {side: self._hand_body(spec, side) for side in SIDES}
+        for side, hand in hands.items():
+            for geom in hand.geoms:
+                geom.contype = HAND_CONTYPE[side]
+        for geom in spec.worldbody.geoms:
+            if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+                geom.conaffinity |= OBJECT_CONTYPE
+        for name in object_names:
+            for side, hand in hands.items():
+                spec.add_equality(name=f"{name}_{side}_grasp", type=mujoco.mjtEq.mjEQ_WELD, active=False,
+                                  objtype=mujoco.mjtObj.mjOBJ_BODY, name1=hand.name, name2=name)
         self.model = model = spec.compile()
         self.data = data = mujoco.MjData(model)
         names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
-        if tuple(names) != self.joint_names:
+        # The robot's joints come first (its body is the first of the world), each one qpos and one dof wide,
+        # so qpos[:nq] and qvel[:nq] are q and dq; the objects' free joints follow.
+        if (tuple(names[: self.nq]) != self.joint_names or names[self.nq:] != object_names
+                or not np.array_equal(model.jnt_qposadr[: self.nq], np.arange(self.nq))
+                or not np.array_equal(model.jnt_dofadr[: self.nq], np.arange(self.nq))):
             raise ConfigError(f"{self.robot.description.mjcf_path}: MuJoCo joints {names} differ from the "
-                              f"robot's q order {list(self.joint_names)}")
+                              f"robot's q order {list(self.joint_names)} followed by the objects {object_names}, "
+                              f"one qpos each")
+        self._hand_id = {side: model.body(hand.name).id for side, hand in hands.items()}
+        self._object_id = {name: model.body(name).id for name in object_names}
+        self._object_geom = {name: model.geom(name).id for name in object_names}
+        self._object_qpos = {name: int(model.jnt_qposadr[model.joint(name).id]) for name in object_names}
+        self._weld = {(name, side): model.equality(f"{name}_{side}_grasp").id
+                      for name in object_names for side in SIDES}
         actuated = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
         missing = [self.joint_names[j] for j in range(self.nq) if j not in actuated]
         if missing:
@@ -168,10 +290,11 @@ class MujocoBackend(Backend):
 
     def place(self, q: np.ndarray) -> None:
         """Put the simulated robot at rest at ``q`` (nq,) and hold it there (a run that starts elsewhere than
-        the home keyframe, e.g. at a plan's first configuration)."""
+        the home keyframe, e.g. at a plan's first configuration). Objects stay where and as they are (an
+        attached one is then pulled to the hand by its weld: place before attaching)."""
         model, data = self._require()
         data.qpos[: self.nq] = self.robot.check_q(q, "q")
-        data.qvel[:] = 0.0
+        data.qvel[: self.nq] = 0.0
         mujoco.mj_forward(model, data)
         self._hold()
 
@@ -216,6 +339,49 @@ class MujocoBackend(Backend):
             lead = self._lead * dq[self.joint_index]
         data.ctrl[self._actuator[self.joint_index]] = q[self.joint_index] + lead
 
+    # -- objects -----------------------------------------------------------------------------------------
+
+    def attach(self, name: str, side: str) -> None:
+        """Weld object ``name`` to the ``side`` hand ('left' | 'right') at their present relative pose.
+
+        The weld's relative pose (``eq_data``: anchor (3,) at the object's origin, the object's position (3,) and
+        orientation (4,) in the hand body's frame) is set from the present state, so nothing jumps; the object
+        stops colliding with that hand (see the module docstring). Attaching again re-grasps at the new pose.
+        """
+        model, data = self._require()
+        body, side = self._object(name), self._side(side)
+        mujoco.mj_kinematics(model, data)  # after a step the body poses are one step old
+        hand = self._hand_id[side]
+        relpos = data.xmat[hand].reshape(3, 3).T @ (data.xpos[body] - data.xpos[hand])
+        relquat, inverse = np.zeros(4), np.zeros(4)
+        mujoco.mju_negQuat(inverse, data.xquat[hand])
+        mujoco.mju_mulQuat(relquat, inverse, data.xquat[body])
+        weld = self._weld[name, side]
+        model.eq_data[weld, :10] = np.concatenate([np.zeros(3), relpos, relquat])
+        data.eq_active[weld] = 1
+        model.geom_conaffinity[self._object_geom[name]] &= ~HAND_CONTYPE[side]
+
+    def detach(self, name: str, side: str | None = None) -> None:
+        """Release object ``name`` from the ``side`` hand (default both); it collides with that hand again."""
+        model, data = self._require()
+        self._object(name)
+        for s in SIDES if side is None else (self._side(side),):
+            data.eq_active[self._weld[name, s]] = 0
+            model.geom_conaffinity[self._object_geom[name]] |= HAND_CONTYPE[s]
+
+    def attached(self, name: str) -> tuple[str, ...]:
+        """The hands ('left', 'right') that hold object ``name`` now."""
+        _, data = self._require()
+        self._object(name)
+        return tuple(s for s in SIDES if data.eq_active[self._weld[name, s]])
+
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of object ``name``: position (3,) in m and orientation quaternion (4,) [w, x, y, z]."""
+        _, data = self._require()
+        self._object(name)
+        adr = self._object_qpos[name]
+        return data.qpos[adr: adr + 3].copy(), data.qpos[adr + 3: adr + 7].copy()
+
     # -- torque --------------------------------------------------------------------------------------
 
     def enable(self) -> None:
@@ -250,6 +416,27 @@ class MujocoBackend(Backend):
         _, data = self._require()
         data.ctrl[self._actuator[self.joint_index]] = data.qpos[self.joint_index]
         self._wheels = np.zeros(2)
+
+    def _hand_body(self, spec: mujoco.MjSpec, side: str) -> mujoco.MjsBody:
+        """The body that carries the hand frame of ``side`` (a site's parent body, or a body of that name)."""
+        frame = self.robot.hand_frame(side)
+        site = spec.site(frame)
+        body = site.parent if site is not None else spec.body(frame)
+        if body is None:
+            raise ConfigError(f"{self.robot.description.mjcf_path}: hand frame {frame!r} ({side}) is neither a site "
+                              f"nor a body")
+        return body
+
+    def _object(self, name: str) -> int:
+        if name not in self._object_id:
+            raise InputError(f"object = {name!r}: not in the scene, expected one of {sorted(self._object_id)}")
+        return self._object_id[name]
+
+    @staticmethod
+    def _side(side: str) -> str:
+        if side not in SIDES:
+            raise InputError(f"side = {side!r}: expected 'left' or 'right'")
+        return side
 
     def _require(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         if self.model is None or self.data is None:
