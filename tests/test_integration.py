@@ -6,8 +6,8 @@ import dataclasses
 
 import numpy as np
 
-from tools.servo_emulator import ServoEmulator
 from wbc.backends import make_backend
+from wbc.backends.emulator import ServoEmulator
 from wbc.backends.hardware import HardwareConfig
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.logs import read_log

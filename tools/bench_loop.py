@@ -4,7 +4,7 @@ Cases (each runs a smooth joint trajectory with the wheels turning, tick log on)
 
 * ``sim``: MuJoCo backend paced to real time at 500 Hz;
 * ``sim-fast``: MuJoCo backend as fast as possible (rate = simulated ticks per wall second);
-* ``bus``: Dynamixel backend at 100 Hz over a pty to ``tools/servo_emulator.py`` running in its own process
+* ``bus``: Dynamixel backend at 100 Hz over a pty to ``wbc.backends.emulator`` running in its own process
   (first-order servo plant, wall clock), through dynamixel-sdk.
 
 Usage: ``python tools/bench_loop.py [--seconds 5] [--cases sim sim-fast bus] [--json out/bench.json]``.
@@ -28,8 +28,6 @@ from wbc.backends.base import Backend
 from wbc.loop import LoopConfig, run_loop
 from wbc.state import Command, RobotState
 
-EMULATOR = Path(__file__).resolve().parent / "servo_emulator.py"
-
 
 class SineController:
     """q = home + 0.3 sin(2π·0.5 t) on every revolute joint, inside the backend's limits; wheels at 2, 3 rad/s."""
@@ -50,7 +48,7 @@ class SineController:
 def bench(case: str, seconds: float, log_dir: Path) -> dict[str, object]:
     emulator = None
     if case == "bus":
-        emulator = subprocess.Popen([sys.executable, str(EMULATOR), "--plant", "first_order"],
+        emulator = subprocess.Popen([sys.executable, "-m", "wbc.backends.emulator", "--plant", "first_order"],
                                     stdout=subprocess.PIPE, text=True)
         backend = make_backend("dynamixel", port=emulator.stdout.readline().strip())
         config = LoopConfig(rate_hz=100.0, duration=seconds, realtime=True, log_path=log_dir / "bus.mcap")

@@ -1,4 +1,4 @@
-"""Dynamixel backend over a real pty through dynamixel-sdk, against tools/servo_emulator.py."""
+"""Dynamixel backend over a real pty through dynamixel-sdk, against wbc/backends/emulator.py."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from tests.backends.trajectory import TrajectoryController
-from tools.servo_emulator import (
+from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_GOAL_VELOCITY, ADDR_TORQUE_ENABLE, DynamixelBackend
+from wbc.backends.emulator import (
     BUS_WATCHDOG,
     PING,
     WATCHDOG_EXPIRED,
@@ -33,7 +34,6 @@ from tools.servo_emulator import (
     stuff,
     unstuff,
 )
-from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_GOAL_VELOCITY, ADDR_TORQUE_ENABLE, DynamixelBackend
 from wbc.backends.hardware import HardwareConfig
 from wbc.backends.mujoco_sim import MujocoBackend
 from wbc.errors import ConfigError, LinkError

@@ -25,7 +25,7 @@ are refused with a Data Range Error (ignored in a sync write) until 98 is writte
 the plant also moves while nobody talks (a host that died leaves the servos running on their last goals), so
 a watchdog stop can be timed; ``watchdog_trips`` holds the ``time.monotonic()`` of each servo's stop.
 
-Run standalone: ``python tools/servo_emulator.py --plant first_order`` prints the slave path and serves
+Run standalone: ``python -m wbc.backends.emulator --plant first_order`` prints the slave path and serves
 until Ctrl-C.
 """
 
