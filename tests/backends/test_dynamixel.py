@@ -20,6 +20,7 @@ import dynamixel_sdk as sdk
 import numpy as np
 import pytest
 
+from tests.backends.test_mujoco_objects import CUP, TABLE, drift, pose_in_hand, smooth
 from tests.backends.trajectory import TrajectoryController
 from wbc.backends.dynamixel import ADDR_GOAL_POSITION, ADDR_GOAL_VELOCITY, ADDR_TORQUE_ENABLE, DynamixelBackend
 from wbc.backends.emulator import (
@@ -270,6 +271,38 @@ def test_first_order_servo_plant_follows_the_goals(robot, tmp_path):
     assert np.abs(q[joints] - target[joints]).max() < 0.05  # tau = 30 ms behind a 1.6 rad/s target
     assert np.abs(q[joints] - robot.q_home[joints]).max() > 0.3
     assert log.ticks[-1]["state"]["base_twist"][0] > 0.15  # wheels at (2, 3) rad/s: 0.2 m/s
+
+
+class LeftShoulderLift:
+    """The left shoulder pitch from home to ``pitch`` (rad) over ``duration`` (s), smoothly; the rest at home."""
+
+    def __init__(self, robot: RobotModel, pitch: float = -0.5, duration: float = 0.4) -> None:
+        self.home, self.pitch, self.duration = robot.q_home, pitch, duration
+        self.joint = robot.indices(["left_shoulder_pitch"])[0]
+
+    def tick(self, state):
+        q = self.home.copy()
+        q[self.joint] = self.pitch * smooth(state.t, self.duration)
+        return Command(t=state.t, q=q, dq=np.zeros_like(q), wheel_speeds=np.zeros(2))
+
+
+def test_mujoco_plant_has_the_scene_and_its_objects_are_carried_in_an_emulated_run(robot, tmp_path):
+    with ServoEmulator(robot=robot, plant="mujoco", lockstep=1.0 / RATE, obstacles=[TABLE], objects=[CUP]) as emu:
+        with emu.plant_backend() as sim:
+            assert sim.object_pose("cup")[0] == pytest.approx(CUP["pos"])
+            sim.attach("cup", "left")
+            grasp = pose_in_hand(sim, "cup", "left")
+        backend = DynamixelBackend(robot, hardware=emulated_bus(robot), port=emu.port)
+        result, _ = run(backend, LeftShoulderLift(robot), tmp_path / "run.mcap", duration=0.6)
+        with emu.plant_backend() as sim:
+            position, angle = drift([pose_in_hand(sim, "cup", "left")], grasp)
+            lifted = sim.object_pose("cup")[0][2] - CUP["pos"][2]
+    assert result.reason == "completed" and result.stats.comm_errors == 0
+    assert lifted > 0.2 and position < 1e-3 and angle < 0.01
+    with pytest.raises(ValueError, match="plant = 'mujoco'"):
+        ServoEmulator(robot=robot, plant="first_order", objects=[CUP])
+    with pytest.raises(ValueError, match="first_order"), ServoEmulator(robot=robot).plant_backend():
+        pass
 
 
 # -- bus watchdog ------------------------------------------------------------------------------------

@@ -8,7 +8,8 @@ CRC-16 (polynomial 0x8005, initial value 0, MSB first) and byte stuffing (0xFF 0
 
 Servos move by one of two plants:
 
-* ``"mujoco"``: the MuJoCo simulation of the robot (``MujocoBackend``) driven by the goal ticks;
+* ``"mujoco"``: the MuJoCo simulation of the robot (``MujocoBackend``, with ``obstacles`` and ``objects``) driven by
+  the goal ticks; ``plant_backend()`` hands it out (attach, detach, object_pose) while the serving thread waits;
 * ``"first_order"``: each joint approaches its goal with time constant ``tau`` and each wheel its goal speed.
 
 Time: with ``lockstep=dt`` a sync read of present position that follows a sync write of goals advances the
@@ -40,8 +41,11 @@ import sys
 import threading
 import time
 import tty
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -184,10 +188,11 @@ class FirstOrderPlant:
 
 
 class MujocoPlant:
-    """The MuJoCo simulation of the robot as the servos' physics; wheel angles follow the simulated base."""
+    """The MuJoCo simulation of the robot (and of a scene's ``obstacles`` and ``objects``, as ``MujocoBackend``
+    takes them) as the servos' physics; wheel angles follow the simulated base."""
 
-    def __init__(self, robot: RobotModel) -> None:
-        self.sim = MujocoBackend(robot)
+    def __init__(self, robot: RobotModel, obstacles: Iterable[Any] = (), objects: Iterable[Any] = ()) -> None:
+        self.sim = MujocoBackend(robot, obstacles=obstacles, objects=objects)
         self.sim.connect()
         self.robot = robot
         self.t = 0.0
@@ -276,10 +281,12 @@ class ServoEmulator:
         plant: 'mujoco' or 'first_order'.
         lockstep: plant time per sync read of present position (s), or None to follow the wall clock.
         faults: reply faults to inject.
+        obstacles, objects: the scene of the 'mujoco' plant (see ``MujocoBackend``).
     """
 
     def __init__(self, hardware: HardwareConfig | str | Path | None = None, robot: RobotModel | None = None,
-                 plant: str = "first_order", lockstep: float | None = None, faults: Faults | None = None) -> None:
+                 plant: str = "first_order", lockstep: float | None = None, faults: Faults | None = None,
+                 obstacles: Iterable[Any] = (), objects: Iterable[Any] = ()) -> None:
         self.robot = robot or RobotModel("humanoid15")
         if not isinstance(hardware, HardwareConfig):
             hardware = HardwareConfig.load(hardware or self.robot.description.directory / "hardware.toml",
@@ -287,9 +294,12 @@ class ServoEmulator:
         self.hardware = hardware
         self.servos = {s.id: Servo(s, -1) for s in hardware.joints}
         self.servos.update({s.id: Servo(s, side) for side, s in enumerate(hardware.wheels)})
+        obstacles, objects = list(obstacles), list(objects)
         if plant == "mujoco":
-            self.plant: MujocoPlant | FirstOrderPlant = MujocoPlant(self.robot)
+            self.plant: MujocoPlant | FirstOrderPlant = MujocoPlant(self.robot, obstacles, objects)
         elif plant == "first_order":
+            if obstacles or objects:
+                raise ValueError("obstacles and objects need plant = 'mujoco' (a first-order plant has no scene)")
             self.plant = FirstOrderPlant(self.robot)
         else:
             raise ValueError(f"plant = {plant!r}: expected 'mujoco' or 'first_order'")
@@ -339,6 +349,15 @@ class ServoEmulator:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    @contextmanager
+    def plant_backend(self) -> Iterator[MujocoBackend]:
+        """The 'mujoco' plant's ``MujocoBackend``, for the block of a ``with`` during which the serving thread
+        waits (the plant does not step): ``with emulator.plant_backend() as sim: sim.attach("cup", "left")``."""
+        if not isinstance(self.plant, MujocoPlant):
+            raise ValueError("plant_backend: the plant is 'first_order', not 'mujoco'")
+        with self._lock:
+            yield self.plant.sim
 
     # -- faults --------------------------------------------------------------------------------------
 
