@@ -73,32 +73,38 @@ class Obstacle:
     quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
 
 
-def parse_obstacles(data: Any, source: str = "obstacles") -> list[Obstacle]:
-    """Obstacles from parsed JSON/TOML data ``{"obstacles": [...]}``; ``source`` names the file in errors."""
+def parse_obstacles(data: Any, source: str = "obstacles", key: str = "obstacles") -> list[Obstacle]:
+    """Obstacles from parsed JSON/TOML data ``{"obstacles": [...]}`` (the list at ``key``); ``source`` names the
+    file in errors."""
     top = Fields(data, source)
-    top.keys(("obstacles",), required=("obstacles",))
-    entries = top.get("obstacles")
+    top.keys((key,), required=(key,))
+    entries = top.get(key)
     if not isinstance(entries, list):
-        raise top.error("obstacles", "a list of tables (TOML: [[obstacles]] tables)")
+        raise top.error(key, f"a list of tables (TOML: [[{key}]] tables)")
     out: list[Obstacle] = []
     for i, raw in enumerate(entries):
-        entry = Fields(raw, source, f"obstacles[{i}]")
-        entry.keys(_FIELDS, required=("name", "shape", "pos", "size"))
-        name = entry.string("name")
-        if any(o.name == name for o in out):
+        entry = Fields(raw, source, f"{key}[{i}]")
+        obstacle = parse_obstacle(entry)
+        if any(o.name == obstacle.name for o in out):
             raise entry.error("name", "a unique name (duplicate obstacle name)")
-        shape = entry.string("shape")
-        if shape not in SHAPES:
-            raise entry.error("shape", f"one of {sorted(SHAPES)}")
-        size = entry.numbers("size", SHAPES[shape][1])
-        if np.any(size <= 0):
-            raise entry.error("size", "sizes > 0 (metres)")
-        quat = entry.numbers("quat", 4) if "quat" in entry.data else np.array([1.0, 0.0, 0.0, 0.0])
-        norm = float(np.linalg.norm(quat))
-        if abs(norm - 1.0) > 1e-6:
-            raise entry.error("quat", f"a unit quaternion (w, x, y, z), norm is {norm:.6g}")
-        out.append(Obstacle(name, shape, entry.numbers("pos", 3), size, quat / norm))
+        out.append(obstacle)
     return out
+
+
+def parse_obstacle(entry: Fields, extra: tuple[str, ...] = ()) -> Obstacle:
+    """One obstacle from its table (fields ``_FIELDS``, and ``extra`` ones the caller reads)."""
+    entry.keys(_FIELDS + extra, required=("name", "shape", "pos", "size"))
+    shape = entry.string("shape")
+    if shape not in SHAPES:
+        raise entry.error("shape", f"one of {sorted(SHAPES)}")
+    size = entry.numbers("size", SHAPES[shape][1])
+    if np.any(size <= 0):
+        raise entry.error("size", "sizes > 0 (metres)")
+    quat = entry.numbers("quat", 4) if "quat" in entry.data else np.array([1.0, 0.0, 0.0, 0.0])
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > 1e-6:
+        raise entry.error("quat", f"a unit quaternion (w, x, y, z), norm is {norm:.6g}")
+    return Obstacle(entry.string("name"), shape, entry.numbers("pos", 3), size, quat / norm)
 
 
 def load_obstacles(path: str | Path) -> list[Obstacle]:
