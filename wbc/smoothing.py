@@ -223,3 +223,31 @@ class Smoother:
     def brake(self) -> None:
         """One step of a jerk-limited stop (velocity and acceleration toward zero)."""
         self.follow(np.zeros(self.n))
+
+
+class JointMove:
+    """A time-synchronised, jerk-limited move at rest from ``start`` to ``goal`` (n,), planned offline by
+    Ruckig within the limits (n,) (units per s, s², s³); ``duration`` s; ``at(t)`` (position, velocity) (n,)
+    each at time t (s), held at the ends outside [0, duration]. Used to bring a robot to where a scenario's
+    phase starts."""
+
+    def __init__(self, start: np.ndarray, goal: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                 jerk: np.ndarray) -> None:
+        start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+        n = start.size
+        inp = InputParameter(n)
+        inp.current_position, inp.target_position = start.tolist(), goal.tolist()
+        inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0] * n
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = (np.asarray(x, dtype=float).tolist()
+                                                                for x in (velocity, acceleration, jerk))
+        self._trajectory = Trajectory(n)
+        result = Ruckig(n).calculate(inp, self._trajectory)
+        if result not in _RUNNING:
+            raise ConfigError(f"JointMove: Ruckig could not plan the move ({result})")
+        self.duration = float(self._trajectory.duration)
+        self.start, self.goal = start, goal
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) (n,) at time t (s)."""
+        position, velocity, _ = self._trajectory.at_time(min(max(float(t), 0.0), self.duration))
+        return np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
