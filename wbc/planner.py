@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,8 @@ from wbc.robot import Chain, RobotModel
 SMOOTHING_BISECTIONS = 12
 # μ of the projection's damped steps (rad⁻² against m⁻²): 1 mrad of joint motion weighs as 1 µm of hand error.
 PROJECTION_DAMPING = 1e-6
+# m: the largest distance of q_start's hand from the path's start for ``plan_path(from_start=True)``.
+START_GAP = 1e-3
 # A path sample slower than this (m/s) is at rest.
 AT_REST = 1e-6
 # Rounds of smoothing the knots' sequence and projecting it back onto the path before the dense plan.
@@ -260,7 +262,7 @@ def step_budget(t: np.ndarray, speed: np.ndarray, acceleration: np.ndarray) -> n
 
 
 def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarray, ceiling: Ceiling,
-                     budget: np.ndarray, tracks: int) -> list[tuple[Optimum, ...]]:
+                     budget: np.ndarray, tracks: int, fixed_first: bool = False) -> list[tuple[Optimum, ...]]:
     """The candidates at each knot (K layers): the ceiling's local optima and their continuations in time, each
     continuation the best S within one step's joint reach (``budget`` (K − 1, m), ``step_budget``) of a
     candidate of the neighbouring knot, so it is reachable from its seed by construction.
@@ -268,7 +270,8 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
     A forward sweep keeps, per knot, the ``tracks`` candidates with the best sequence from the start (a
     beam of the dynamic programme: its best continuation always survives, so a sequence within the joint
     speeds always exists); a backward sweep adds the ``tracks`` best continuations back in time from the
-    later knots, which show where a later branch must already be earlier on.
+    later knots, which show where a later branch must already be earlier on. ``fixed_first``: the first layer
+    is the ceiling's first layer alone (``plan_path(from_start=True)`` puts the start configuration there).
     """
     K = len(ceiling.optima)
     forward: list[list[Optimum]] = []
@@ -294,7 +297,7 @@ def candidate_layers(problem: HandProblem, positions: np.ndarray, axes: np.ndarr
             problem, positions[k], seed.x, step)) is not None], SAME_CANDIDATE)
         found_cost = _path_cost(list(found), later, cost, step)
         best = [found[i] for i in np.argsort(found_cost, kind="stable")[:tracks]]
-        layer = list(distinct([*forward[k], *best], SAME_CANDIDATE))
+        layer = list(forward[k]) if k == 0 and fixed_first else list(distinct([*forward[k], *best], SAME_CANDIDATE))
         cost = _path_cost(layer, later, cost, step)
         layers.insert(0, tuple(layer))
     return layers
@@ -411,10 +414,14 @@ def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray,
 
 
 def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarray, scene: Any | None = None,
-              config: PlannerConfig | None = None, chain: Chain | str = Chain.HIP_ARM) -> Plan:
+              config: PlannerConfig | None = None, chain: Chain | str = Chain.HIP_ARM,
+              from_start: bool = False) -> Plan:
     """Plan the hand ``side`` along ``path`` (its samples' times, positions and desired axes; module docstring).
 
     ``q_start`` (nq,) gives the fixed joints (base, neck, other arm) and the start the first knot is drawn to;
+    ``from_start``: the plan starts at q_start itself (its hand must be at the path's start, within 1 mm; e.g.
+    a phase that carries on from the last one's end, with an object in the hands), else at the first knot's
+    best candidate;
     ``scene`` (``wbc.obstacles.Scene``) the obstacles and self-collision pairs to keep ``config.clearance``
     from. Raises ``InputError`` naming the first knot whose position no configuration reaches.
     """
@@ -425,6 +432,14 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     knots = knot_indices(t, axes, config)
     ceiling = static_ceiling(problem, t[knots], positions[knots], axes[knots], config.random_starts,
                              config.restart_every, config.seed, config.keep)
+    if from_start:
+        ev = problem.evaluate(problem.x(q_start))
+        gap = float(np.linalg.norm(ev.position - positions[0]))
+        if gap > START_GAP:
+            raise InputError(f"{path.name}: from_start: the {side} hand is {gap:.4f} m from the path's start "
+                             f"{positions[0].round(4).tolist()} at q_start (at most {START_GAP} m)")
+        first = Optimum(problem.x(q_start), ev.S, ev.anisotropy, ev.rho)
+        ceiling = replace(ceiling, optima=((first,), *ceiling.optima[1:]))
     for k, layer in zip(knots, ceiling.optima, strict=True):
         if not layer:
             raise InputError(f"path sample {k} (t = {t[k]:.3f} s, position {positions[k].tolist()}): no "
@@ -433,7 +448,7 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     speed = config.velocity_share * lim.velocity[problem.columns]
     accel = config.acceleration_share * lim.acceleration[problem.columns]
     budget = step_budget(t[knots], speed, accel)
-    layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, budget, config.tracks)
+    layers = candidate_layers(problem, positions[knots], axes[knots], ceiling, budget, config.tracks, from_start)
     xs, over_budget = choose_sequence(layers, budget)
     if over_budget:
         xs, over_budget = repair_sequence(problem, positions[knots], axes[knots], xs, budget)
