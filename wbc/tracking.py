@@ -42,6 +42,11 @@ from wbc.tasks import DampingTask, EllipsoidAlignmentTask, FrameTask, PostureTas
 MODES = ("plan", "reactive")
 
 
+# The orientation weight of a hand that holds its orientation, per rad², as a share of its position weight per
+# m²: 0.1 rad weighs as 1 mm. A tenth instead fixed the 5-joint arms so that the cup lift stalled 2.5 cm short.
+ORIENTATION_SHARE = 0.01
+
+
 @dataclass(frozen=True)
 class TrackingConfig:
     """The tracker's task parameters (module docstring): weights in 1/unit², gains per tick.
@@ -84,16 +89,24 @@ class HandFollower:
     ṗ(t) as feed-forward, its ``EllipsoidAlignmentTask`` toward the path axis, and with a ``plan`` the
     joint-reference ``PostureTask`` over the hand's hip + arm chain toward q_plan(t) with q̇_plan(t) as
     feed-forward (the alignment task then at ``correction_share`` of its weights). ``tasks`` lists them for a
-    controller; ``set_targets(t)`` moves them to time t (s) on the path."""
+    controller; ``set_targets(t)`` moves them to time t (s) on the path. ``hold_orientation``: the hand also
+    keeps its orientation of the moment it is built (``ORIENTATION_SHARE`` of the position weight, per rad²;
+    a hand carrying an object keeps it upright), else its orientation is free."""
 
     def __init__(self, robot: RobotModel, side: str, path: PathSamples, plan: Plan | None = None,
-                 config: TrackingConfig | None = None) -> None:
+                 config: TrackingConfig | None = None, hold_orientation: bool = False) -> None:
         if plan is not None and plan.side != side:
             raise InputError(f"plan.side = {plan.side!r}: the tracker's hand is {side!r}")
         self.robot, self.side, self.path, self.plan = robot, side, path, plan
         self.config = config = config or TrackingConfig()
-        self.hand = FrameTask(robot, side, position_weight=config.hand_weight, orientation_weight=0.0,
-                              mode="position", gain=config.hand_gain, name=f"FrameTask({side})")
+        if hold_orientation:
+            self.hand = FrameTask(robot, robot.hand_frame(side), position_weight=config.hand_weight,
+                                  orientation_weight=ORIENTATION_SHARE * config.hand_weight, gain=config.hand_gain,
+                                  name=f"FrameTask({side})")
+            self.hand.set_target_from_configuration(robot)
+        else:
+            self.hand = FrameTask(robot, side, position_weight=config.hand_weight, orientation_weight=0.0,
+                                  mode="position", gain=config.hand_gain, name=f"FrameTask({side})")
         share = config.correction_share if plan is not None else 1.0
         self.alignment = EllipsoidAlignmentTask(robot, side, axis_weight=share * config.axis_weight,
                                                 elongation_weight=share * config.elongation_weight,
