@@ -130,10 +130,11 @@
   </worldbody>
 
   <actuator>
-    <!-- Base: kinematic differential drive tracked by stiff velocity servos (time constant ~15 ms). -->
-    <velocity name="base_x" joint="base_x" kv="4000" forcerange="-5000 5000"/>
-    <velocity name="base_y" joint="base_y" kv="4000" forcerange="-5000 5000"/>
-    <velocity name="base_yaw" joint="base_yaw" kv="600" forcerange="-2000 2000"/>
+    <!-- Base: kinematic differential drive tracked by stiff velocity servos (time constant ~1.5 ms; at 4000
+         the arms' reaction pushed the base sideways at up to 6 mm/s during a reach). -->
+    <velocity name="base_x" joint="base_x" kv="40000" forcerange="-50000 50000"/>
+    <velocity name="base_y" joint="base_y" kv="40000" forcerange="-50000 50000"/>
+    <velocity name="base_yaw" joint="base_yaw" kv="6000" forcerange="-20000 20000"/>
     <position name="hip_yaw" joint="hip_yaw"/>
     <position name="hip_pitch" joint="hip_pitch"/>
     <position name="hip_roll" joint="hip_roll"/>

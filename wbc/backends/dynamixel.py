@@ -40,7 +40,7 @@ import numpy as np
 from wbc.backends.base import Backend
 from wbc.backends.hardware import BUS_WATCHDOG_UNIT_MS, HardwareConfig, ServoMap, reply_timeout_ms
 from wbc.base_kinematics import twist_from_wheel_speeds
-from wbc.errors import LinkError
+from wbc.errors import InputError, LinkError
 from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState
 
@@ -95,10 +95,13 @@ class DynamixelBackend(Backend):
         hardware: a ``HardwareConfig`` or the path of a hardware file (default: the robot folder's
             ``hardware.toml``).
         port: serial device, overriding the hardware file's ``port``.
+        lead: (nq,) s, or None. Each joint's goal position leads the command by lead·q̇*, the command's velocity
+            (the servo's position loop lags a moving goal by about its kv/kp; ``wbc.backends.mujoco_sim.
+            robot_servo_lead`` gives the MJCF's servo model), clamped to the servo's range. None: positions only.
     """
 
     def __init__(self, robot: RobotModel | str = "humanoid15", hardware: HardwareConfig | str | Path | None = None,
-                 port: str | None = None) -> None:
+                 port: str | None = None, lead: np.ndarray | None = None) -> None:
         robot = robot if isinstance(robot, RobotModel) else RobotModel(robot)
         if not isinstance(hardware, HardwareConfig):
             hardware = HardwareConfig.load(hardware or robot.description.directory / "hardware.toml", robot)
@@ -107,6 +110,9 @@ class DynamixelBackend(Backend):
         for servo in hardware.joints:
             q_min[servo.q_index], q_max[servo.q_index] = servo.min, servo.max
         super().__init__(robot, q_min, q_max)
+        self.lead = None if lead is None else np.asarray(lead, dtype=float)
+        if self.lead is not None and (self.lead.shape != (robot.nq,) or not np.all(np.isfinite(self.lead))):
+            raise InputError(f"lead: shape {self.lead.shape}, expected ({robot.nq},) finite seconds")
         self.hardware = hardware
         self.port_name = port or hardware.port
         self._port: sdk.PortHandler | None = None
@@ -227,6 +233,9 @@ class DynamixelBackend(Backend):
     def send(self, command: Command) -> None:
         self._require()
         q, wheels = self.clamp(command)
+        dq = np.asarray(command.dq, dtype=float)
+        if self.lead is not None and dq.shape == q.shape and np.all(np.isfinite(dq)):
+            q = np.clip(q + self.lead * dq, self.q_min, self.q_max)
         for servo in self.hardware.joints:
             self._goal_positions.changeParam(servo.id, _le32(servo.to_ticks(q[servo.q_index])))
         unit = self.hardware.velocity_unit

@@ -196,6 +196,24 @@ def hand_ellipsoids(
     return out
 
 
+def servo_lead(model: mujoco.MjModel, actuators: np.ndarray) -> np.ndarray:
+    """kv/kp (s) of each position actuator (k,): the lag of a servo kp(q* − q) − kv·q̇ behind a moving target,
+    and the lead ctrl = q* + (kv/kp)·q̇* that removes it (``velocity_feedforward``; the servo bus's ``lead``)."""
+    return -model.actuator_biasprm[actuators, 2] / model.actuator_gainprm[actuators, 0]
+
+
+def robot_servo_lead(robot: RobotModel) -> np.ndarray:
+    """``servo_lead`` (nq,) s of the robot's MJCF actuators in q order (0 on joints without a position servo),
+    the servo model a bus backend leads its goals by (``DynamixelBackend(lead=...)``)."""
+    model = mujoco.MjSpec.from_file(str(robot.description.mjcf_path)).compile()
+    lead = np.zeros(robot.nq)
+    for a in range(model.nu):
+        j = int(model.actuator_trnid[a, 0])
+        if j < robot.nq and model.actuator_gainprm[a, 0] > 0 and model.actuator_biasprm[a, 1] < 0:
+            lead[j] = servo_lead(model, np.array([a]))[0]
+    return lead
+
+
 class MujocoBackend(Backend):
     """The robot simulated by MuJoCo, stepped at the model's own timestep (2 ms for humanoid15).
 
@@ -268,9 +286,7 @@ class MujocoBackend(Backend):
         self._actuator = np.array([actuated[j] for j in range(self.nq)])  # q index -> actuator index
         self._gain0 = model.actuator_gainprm.copy()
         self._bias0 = model.actuator_biasprm.copy()
-        # With velocity_feedforward the position servo's kp(ctrl − q) − kv·q̇ gets ctrl = q* + (kv/kp)·q̇*.
-        acts = self._actuator[self.joint_index]
-        self._lead = -self._bias0[acts, 2] / self._gain0[acts, 0]
+        self._lead = servo_lead(model, self._actuator[self.joint_index])
         key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, self.robot.description.home_keyframe)
         if key < 0:
             raise ConfigError(f"{self.robot.description.mjcf_path}: no keyframe "
@@ -337,7 +353,8 @@ class MujocoBackend(Backend):
         lead = 0.0
         if self.velocity_feedforward and dq.shape == q.shape and np.all(np.isfinite(dq)):
             lead = self._lead * dq[self.joint_index]
-        data.ctrl[self._actuator[self.joint_index]] = q[self.joint_index] + lead
+        j = self.joint_index  # the lead never takes a goal past a limit (the servo would push the joint there)
+        data.ctrl[self._actuator[j]] = np.clip(q[j] + lead, self.q_min[j], self.q_max[j])
 
     # -- objects -----------------------------------------------------------------------------------------
 
