@@ -237,15 +237,16 @@ def knot_cost(candidates: list[Optimum]) -> np.ndarray:
 
 def _reach_ratio(here: list[Optimum], prev: list[Optimum], budget: np.ndarray) -> np.ndarray:
     """The largest joint step between each pair of candidates as a multiple of ``budget`` (m,): (here, prev)."""
-    a, b = np.array([o.x for o in here]), np.array([o.x for o in prev])
-    return (np.abs(a[:, None, :] - b[None, :, :]) / budget).max(axis=2)
+    m = budget.size
+    a, b = np.array([o.x for o in here]).reshape(-1, m), np.array([o.x for o in prev]).reshape(-1, m)
+    return (np.abs(a[:, None, :] - b[None, :, :]) / budget).max(axis=2, initial=0.0)
 
 
 def _path_cost(candidates: list[Optimum], neighbours: list[Optimum], neighbour_cost: np.ndarray,
                budget: np.ndarray) -> np.ndarray:
     """Each candidate's path cost (1 − S² plus the cheapest neighbour within reach, +inf without one)."""
     own = knot_cost(candidates)
-    if not neighbours:
+    if not neighbours or not candidates:
         return own
     reach = _reach_ratio(candidates, neighbours, budget) <= 1.0 + REACH_TOLERANCE
     return own + np.where(reach, neighbour_cost[None, :], np.inf).min(axis=1)
