@@ -1,5 +1,7 @@
 """The ``wbc`` command line. ``wbc analyze`` is a contract other tools rely on: keep its JSON keys stable.
-``wbc plan`` plans a hand path (``wbc.planner``) and writes the plan file."""
+``wbc plan`` plans a hand path (``wbc.planner``) and writes the plan file. ``wbc run`` runs a scenario
+(``wbc.scenario``, ``wbc.run``) on MuJoCo or the servo bus; ``wbc scenarios`` lists the shipped ones;
+``wbc compare`` prints runs' metrics side by side."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -15,12 +18,15 @@ import numpy as np
 from wbc.analysis.extended import OBSTACLE_MODES, conventional_and_proposed
 from wbc.analysis.penalties import PenaltyParameters
 from wbc.analyze import CHAINS, analyze_configuration, chain_jacobian
+from wbc.backends.open import BACKENDS, open_backend
 from wbc.errors import InputError, WbcError
-from wbc.fields import dataclass_from_mapping, parse_json, read_toml, shown
+from wbc.fields import dataclass_from_mapping, number, parse_json, read_toml, shown
 from wbc.obstacles import Scene, load_obstacles
 from wbc.paths import check_clearance, check_reachable, load_path
 from wbc.planner import Plan, PlannerConfig, plan_path
 from wbc.robot import Chain, RobotModel
+from wbc.run import run_scenario
+from wbc.scenario import Scenario, find_scenario, load_scenario, shipped_scenarios, with_overrides
 
 # Distance cutoff of the analysis, metres: far larger than the controller's, so the nearest obstacle is
 # reported even when it is too far to weigh (the analysis is not time-critical).
@@ -181,6 +187,108 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_for(args: argparse.Namespace) -> Scenario:
+    """The scenario of ``wbc run``, with its --mode, --params and --seed applied."""
+    scenario = load_scenario(find_scenario(args.scenario))
+    if args.params:
+        scenario = with_overrides(scenario, read_toml(Path(args.params)), args.params)
+    if args.seed is not None:
+        scenario = with_overrides(scenario, {}, "--seed", seed=args.seed)
+    if args.mode:
+        scenario = scenario.with_mode(args.mode)
+    return scenario
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.params and not Path(args.params).is_file():
+        raise InputError(f"--params {args.params}: no such file")
+    scenario = _scenario_for(args)
+    if args.duration is not None:
+        scenario = scenario.shortened(number(args.duration, "--duration", above=0, at_most=1, error=InputError))
+    if args.backend == "dynamixel" and not (args.port or args.emulate):
+        raise InputError("--backend dynamixel: needs --port DEV (the servo bus) or --emulate")
+    if args.backend == "mujoco" and (args.port or args.emulate):
+        raise InputError("--port and --emulate: only with --backend dynamixel")
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{scenario.mode}-{args.backend}"
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    robot = RobotModel(scenario.robot)
+    say = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr))
+    options = {"backend": args.backend, "port": args.port, "emulate": args.emulate, "mode": scenario.mode,
+               "realtime": args.realtime, "seed": scenario.seed, "params": args.params, "duration": args.duration}
+    objects = [{**asdict(o.shape), "mass": o.mass} for o in scenario.objects]
+    with open_backend(args.backend, robot, scenario.obstacles, objects, 1.0 / scenario.rate_hz, args.port,
+                      args.emulate, args.viewer) as (backend, sim):
+        try:
+            output = run_scenario(scenario, backend, args.backend, out, realtime=args.realtime, sim=sim,
+                                  plots=not args.no_plots, say=say, options=options)
+        except WbcError:
+            raise
+        except OSError as exc:
+            raise InputError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
+    metrics = output.metrics
+    if args.json:
+        print(json.dumps(metrics, default=str))
+    else:
+        print(summary_table({str(out): metrics}))
+        print(f"wrote {len(output.files)} files to {out}")
+    if output.result.reason != "completed":
+        print(f"wbc: the run ended {output.result.reason!r}: {output.result.message} (the files in {out} hold "
+              f"what was recorded up to then)", file=sys.stderr)
+        return 1
+    return 0
+
+
+SUMMARY_KEYS = ("mode", "backend", "ticks", "s_index_p05", "s_ceiling_p05", "s_gap_p05", "s_index_median",
+                "anisotropy_median", "corner_s_min", "p95_tracking_error_m", "max_tracking_error_m",
+                "min_obstacle_distance_m", "min_self_distance_m", "joint_limit_violations", "collisions",
+                "qp_failures", "manipulability_conventional_mean", "manipulability_proposed_mean",
+                "tick_time_us_median", "tick_time_us_p99", "deadline_misses", "base_lateral_velocity_max",
+                "relative_pose_drift_m", "cup_lift_m", "commanded_lift_m")
+
+
+def summary_table(runs: dict[str, dict[str, Any]]) -> str:
+    """Runs' metrics side by side: one column per run, one row per key of ``SUMMARY_KEYS`` any run has."""
+    names = list(runs)
+    keys = [k for k in SUMMARY_KEYS if any(k in m for m in runs.values())]
+
+    def cell(value: Any) -> str:
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.4g}"
+        return str(value)
+
+    width = max(len(k) for k in keys) if keys else 10
+    columns = [max(len(n), 10) for n in names]
+    lines = [" " * width + "  " + "  ".join(n.rjust(c) for n, c in zip(names, columns, strict=True))]
+    for key in keys:
+        lines.append(key.ljust(width) + "  " + "  ".join(cell(runs[n].get(key)).rjust(c)
+                                                         for n, c in zip(names, columns, strict=True)))
+    return "\n".join(lines)
+
+
+def _scenarios(args: argparse.Namespace) -> int:
+    for name, path in shipped_scenarios().items():
+        try:
+            description = load_scenario(path).description
+        except WbcError as exc:  # a broken shipped file is listed with its error, not hidden
+            description = f"(cannot be read: {exc})"
+        print(f"{name:<16} {description}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    runs = {}
+    for directory in args.dirs:
+        file = Path(directory) / "metrics.json"
+        if not file.is_file():
+            raise InputError(f"{directory}: no metrics.json (not a wbc run folder)")
+        runs[directory] = parse_json(file.read_text(), str(file))
+    print(json.dumps(runs, default=str) if args.json else summary_table(runs))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wbc", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -217,6 +325,32 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--out", required=True, metavar="PLAN.json", help="the plan file to write")
     plan.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     plan.set_defaults(run=_plan)
+    run = commands.add_parser("run", help="run a scenario (a shipped one by name, or a scenario file)")
+    run.add_argument("scenario", metavar="SCENARIO|FILE", help="a name of `wbc scenarios`, a .toml/.json "
+                                                               "scenario file, or a run folder to repeat")
+    run.add_argument("--backend", choices=BACKENDS, default="mujoco", help="MuJoCo physics (default) or the "
+                                                                          "Dynamixel servo bus")
+    run.add_argument("--port", metavar="DEV", help="the servo bus's serial port (--backend dynamixel)")
+    run.add_argument("--emulate", action="store_true", help="--backend dynamixel against the servo-bus "
+                                                            "emulator (a MuJoCo plant behind a pty)")
+    run.add_argument("--mode", choices=("plan", "reactive"), help="override the scenario's mode")
+    run.add_argument("--params", metavar="FILE.toml", help="[controller], [tracking], [planner] tables merged "
+                                                           "over the scenario's")
+    run.add_argument("--out", metavar="DIR", help="where to write (default runs/NAME-MODE-BACKEND)")
+    run.add_argument("--realtime", action="store_true", help="pace the loop to the wall clock")
+    run.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
+    run.add_argument("--seed", type=int, help="seed of the scenario and its planner")
+    run.add_argument("--duration", type=float, metavar="FACTOR", help="shorten: scale every fixed phase "
+                                                                     "duration and settle time by FACTOR in (0, 1]")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    run.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    run.set_defaults(run=_run)
+    listing = commands.add_parser("scenarios", help="list the shipped scenarios")
+    listing.set_defaults(run=_scenarios)
+    compare = commands.add_parser("compare", help="print runs' metrics side by side")
+    compare.add_argument("dirs", nargs="+", metavar="DIR", help="run folders (holding metrics.json)")
+    compare.add_argument("--json", action="store_true", help="print {DIR: metrics} as JSON")
+    compare.set_defaults(run=_compare)
     return parser
 
 

@@ -2,14 +2,18 @@
 
 A scenario is a TOML (or JSON) table: the robot, the scene (obstacles, self-collision, free objects), the
 mode (``plan``: the lead hand of each path phase follows an offline plan, ``wbc.planner``; ``reactive``: the
-controller alone), the controller, tracking and planner parameters, an optional start configuration, and a
-list of phases run one after the other. A phase lasts ``duration`` s (a path phase: its path's duration plus
+controller alone), the controller, tracking and planner parameters, an optional start configuration of the
+joints (``[start.q]``, joint name -> rad; the rest at home), and a list of phases run one after the other.
+The world frame is the base's pose at the start (x forward, y left, z up; metres): a base's odometry starts
+there, on the servo bus as in simulation. A phase lasts ``duration`` s (a path phase: its path's duration plus
 ``settle`` s by default) and says what each hand and the base do:
 
 - a hand with ``waypoints`` (a cubic spline, or straight segments blended by ``blend_radius`` arcs) or a
   ``samples`` file (``wbc.paths.load_path``) follows that path, its desired major axis the tangent, a fixed
   ``axis`` or per-waypoint ``axes``; ``detour = true`` bends the waypoints around the obstacles first;
-- a hand with ``hold = true`` (the default for a hand not named) keeps its position from the phase start;
+- a hand with ``hold = true`` keeps its world position from the phase start (a hand on an object); a hand
+  not named keeps its arm's joints instead and moves with the torso (a 5-joint arm cannot hold a world pose
+  while the hip moves under it, and a held position would fight the other hand's plan);
 - ``relative = true``: the right hand keeps its pose in the left hand's frame (a coordinated lift or carry:
   the left hand leads, the right follows through the relative Jacobian);
 - ``base``: "hold" (default), ``{goal = [x, y, yaw]}`` (drive there, non-holonomic), or
@@ -48,7 +52,7 @@ _TOP = ("name", "description", "robot", "mode", "rate_hz", "seed", "start", "sce
 _SCENE = ("obstacles", "obstacles_file", "self_collision")
 _PHASE = ("name", "duration", "settle", "base", "left", "right", "grasp", "release", "relative")
 _HAND = ("waypoints", "samples", "speed", "acceleration", "blend_radius", "axis", "axes", "detour", "hold")
-_START = ("q", "base")
+_START = ("q",)
 
 
 @dataclass(frozen=True)
@@ -65,10 +69,12 @@ class SceneObject:
 
 @dataclass(frozen=True)
 class HandTarget:
-    """What one hand does in a phase: follow ``path`` (None: hold its position from the phase start)."""
+    """What one hand does in a phase: follow ``path``, or (``hold``) keep its world position from the phase
+    start, or neither (its arm's joints kept)."""
 
     side: str
     path: PathSamples | None = None
+    hold: bool = False
 
 
 @dataclass(frozen=True)
@@ -115,7 +121,6 @@ class Scenario:
     rate_hz: float
     seed: int
     start_q: dict[str, float]
-    start_base: np.ndarray | None
     obstacles: tuple[Obstacle, ...]
     self_collision: bool
     objects: tuple[SceneObject, ...]
@@ -139,15 +144,15 @@ class Scenario:
         return parse_scenario(raw, self.source, base_dir=None)
 
     def shortened(self, factor: float) -> Scenario:
-        """The scenario with every phase's settle and fixed duration scaled by ``factor`` (0, 1] (paths keep
-        their speed, so a path phase keeps its path): for tests and previews."""
+        """The scenario with every phase's settle and fixed duration scaled by ``factor`` (0, 1]: for tests and
+        previews. Paths and drives keep their speed: a path phase keeps its path, a drive its duration."""
         raw = json.loads(json.dumps(self.raw))
         for phase in raw["phases"]:
             phase["settle"] = phase["settle"] * factor
-            if not phase_has_path(phase):
-                phase["duration"] = phase["duration"] * factor
-            else:
+            if phase_has_path(phase):
                 phase.pop("duration", None)
+            elif not (isinstance(phase["base"], dict) and "goal" in phase["base"]):
+                phase["duration"] = phase["duration"] * factor
         return parse_scenario(raw, self.source, base_dir=None)
 
     def resolved(self) -> dict[str, Any]:
@@ -157,7 +162,7 @@ class Scenario:
 
 def phase_has_path(phase: dict[str, Any]) -> bool:
     """Whether a resolved phase table has a hand that follows a path."""
-    return any(isinstance(phase.get(side), dict) and not phase[side].get("hold") for side in SIDES)
+    return any(isinstance(phase.get(side), dict) and "hold" not in phase[side] for side in SIDES)
 
 
 def _plain(value: Any) -> Any:
@@ -213,14 +218,13 @@ def _hand(phase: Fields, side: str, obstacles: tuple[Obstacle, ...], base_dir: P
           dt: float) -> tuple[HandTarget, dict[str, Any]]:
     """The phase's target for hand ``side`` and its resolved table."""
     if side not in phase.data:
-        return HandTarget(side), {"hold": True}
+        return HandTarget(side), {"hold": False}
     hand = phase.table(side)
     hand.keys(_HAND)
     given = {"waypoints", "samples"} & set(hand.data)
     if not given:
-        if "hold" in hand.data and not hand.boolean("hold"):
-            raise hand.error("hold", "true, or waypoints or samples to follow")
-        return HandTarget(side), {"hold": True}
+        hold = hand.boolean("hold") if "hold" in hand.data else False
+        return HandTarget(side, hold=hold), {"hold": hold}
     if "hold" in hand.data:
         raise hand.error("hold", "absent for a hand with waypoints or samples")
     if len(given) == 2:
@@ -329,7 +333,6 @@ def parse_scenario(data: Any, source: str, base_dir: Path | None = None) -> Scen
     if "q" in start.data:
         q = start.table("q")
         start_q = {k: q.number(k) for k, _ in q.items()}
-    start_base = start.numbers("base", 3) if "base" in start.data else None
     entries = top.get("phases")
     if not isinstance(entries, list) or not entries:
         raise top.error("phases", "a non-empty list of tables (TOML: [[phases]])")
@@ -362,13 +365,13 @@ def parse_scenario(data: Any, source: str, base_dir: Path | None = None) -> Scen
         raise ConfigError(f"{source}: phases: names {names} are not unique")
     raw = {"name": name, "description": top.string("description", ""), "robot": top.string("robot", "humanoid15"),
            "mode": mode, "rate_hz": rate, "seed": top.integer("seed", 0, at_least=0),
-           "start": {"q": start_q, **({"base": start_base.tolist()} if start_base is not None else {})},
+           "start": {"q": start_q},
            "scene": {"obstacles": [_plain({k: v for k, v in asdict(o).items()}) for o in obstacles],
                      "self_collision": self_collision},
            "objects": [{**_plain(asdict(o.shape)), "mass": o.mass} for o in objects],
            "controller": _plain(controller), "tracking": _plain(tracking), "planner": _plain(planner),
            "phases": raw_phases}
-    return Scenario(name, raw["description"], raw["robot"], mode, rate, raw["seed"], start_q, start_base, obstacles,
+    return Scenario(name, raw["description"], raw["robot"], mode, rate, raw["seed"], start_q, obstacles,
                     self_collision, objects, controller, tracking, planner, tuple(phases), source, raw)
 
 
