@@ -9,7 +9,6 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +17,14 @@ import numpy as np
 from wbc.analysis.extended import OBSTACLE_MODES, conventional_and_proposed
 from wbc.analysis.penalties import PenaltyParameters
 from wbc.analyze import CHAINS, analyze_configuration, chain_jacobian
-from wbc.backends.open import BACKENDS, open_backend
+from wbc.backends import BACKENDS
 from wbc.errors import InputError, WbcError
 from wbc.fields import dataclass_from_mapping, number, parse_json, read_toml, shown
 from wbc.obstacles import Scene, load_obstacles
 from wbc.paths import check_clearance, check_reachable, load_path
 from wbc.planner import Plan, PlannerConfig, plan_path
 from wbc.robot import Chain, RobotModel
-from wbc.run import run_scenario
+from wbc.run import run_on
 from wbc.scenario import Scenario, find_scenario, load_scenario, shipped_scenarios, with_overrides
 
 # Distance cutoff of the analysis, metres: far larger than the controller's, so the nearest obstacle is
@@ -212,20 +211,13 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{scenario.mode}-{args.backend}"
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
-    robot = RobotModel(scenario.robot)
     say = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr))
-    options = {"backend": args.backend, "port": args.port, "emulate": args.emulate, "mode": scenario.mode,
-               "realtime": args.realtime, "seed": scenario.seed, "params": args.params, "duration": args.duration}
-    objects = [{**asdict(o.shape), "mass": o.mass} for o in scenario.objects]
-    with open_backend(args.backend, robot, scenario.obstacles, objects, 1.0 / scenario.rate_hz, args.port,
-                      args.emulate, args.viewer) as (backend, sim):
-        try:
-            output = run_scenario(scenario, backend, args.backend, out, realtime=args.realtime, sim=sim,
-                                  plots=not args.no_plots, say=say, options=options)
-        except WbcError:
-            raise
-        except OSError as exc:
-            raise InputError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
+    options = {"params": args.params, "duration": args.duration}
+    try:
+        output = run_on(scenario, args.backend, out, port=args.port, emulate=args.emulate, viewer=args.viewer,
+                        realtime=args.realtime, plots=not args.no_plots, say=say, options=options)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
     metrics = output.metrics
     if args.json:
         print(json.dumps(metrics, default=str))

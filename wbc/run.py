@@ -38,6 +38,7 @@ import numpy as np
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
+from wbc.backends.open import open_backend
 from wbc.ceiling import static_ceiling
 from wbc.controller import Controller, standard_constraints
 from wbc.errors import ConfigError, InputError
@@ -698,6 +699,22 @@ def run_scenario(scenario: Scenario, backend: Any, backend_name: str, out_dir: s
     metrics |= {"prepare_time_s": prepare_s, "run_time_s": run_s}
     files = write_outputs(out, scenario, record, metrics, robot, options or {}, plots) if out is not None else []
     return RunOutput(metrics, record, result, files)
+
+
+def run_on(scenario: Scenario, backend_name: str = "mujoco", out_dir: str | Path | None = None,
+           port: str | None = None, emulate: bool = False, viewer: bool = False, realtime: bool = False,
+           plots: bool = True, say: Callable[[str], None] = lambda text: None,
+           options: dict[str, Any] | None = None) -> RunOutput:
+    """Open the backend ``backend_name`` (``wbc.backends.open``: MuJoCo, or the servo bus at ``port`` or
+    emulated) for ``scenario``'s scene and run it there (``run_scenario``); what ``wbc run`` does."""
+    robot = RobotModel(scenario.robot)
+    options = {"backend": backend_name, "port": port, "emulate": emulate, "mode": scenario.mode,
+               "realtime": realtime, "seed": scenario.seed, **(options or {})}
+    objects = [{**asdict(o.shape), "mass": o.mass} for o in scenario.objects]
+    with open_backend(backend_name, robot, scenario.obstacles, objects, 1.0 / scenario.rate_hz, port, emulate,
+                      viewer) as (backend, sim):
+        return run_scenario(scenario, backend, backend_name, out_dir, realtime=realtime, sim=sim, plots=plots,
+                            say=say, options=options)
 
 
 def write_outputs(out: Path, scenario: Scenario, record: RunRecord, metrics: dict[str, Any], robot: RobotModel,

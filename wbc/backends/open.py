@@ -13,37 +13,32 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from wbc.backends.base import Backend
+from wbc.backends import BACKENDS, Backend, make_backend
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-
-BACKENDS = ("mujoco", "dynamixel")
 
 
 @contextmanager
 def open_backend(name: str, robot: RobotModel, obstacles: Sequence[Any] = (), objects: Sequence[Any] = (),
                  dt: float = 0.01, port: str | None = None, emulate: bool = False,
                  viewer: bool = False) -> Iterator[tuple[Backend, Any | None]]:
-    """The connected backend ``name`` and its simulation (what takes grasps and reports object poses: the
-    MuJoCo backend itself, the emulator's MuJoCo plant, or None on hardware); closed on exit. ``dt``: the
-    control period the emulator steps its plant by per exchange (lock-step)."""
+    """The connected backend ``name`` (``make_backend``) and its simulation (what takes grasps and reports
+    object poses: the MuJoCo backend itself, the emulator's MuJoCo plant, or None on hardware); closed on
+    exit. ``dt``: the control period the emulator steps its plant by per exchange (lock-step)."""
     if name not in BACKENDS:
         raise InputError(f"backend {name!r}: expected one of {list(BACKENDS)}")
     if name == "mujoco":
-        from wbc.backends.mujoco_sim import MujocoBackend
-
-        with MujocoBackend(robot, obstacles, viewer=viewer, velocity_feedforward=True, objects=objects) as backend:
+        with make_backend("mujoco", robot, obstacles=obstacles, viewer=viewer, velocity_feedforward=True,
+                          objects=objects) as backend:
             yield backend, backend
         return
-    from wbc.backends.dynamixel import DynamixelBackend
     from wbc.backends.mujoco_sim import robot_servo_lead
 
     lead = robot_servo_lead(robot)
-
     if not emulate:
         if not port:
             raise InputError("backend dynamixel: needs a port (--port DEV) or the emulator (--emulate)")
-        with DynamixelBackend(robot, port=port, lead=lead) as backend:
+        with make_backend("dynamixel", robot, port=port, lead=lead) as backend:
             yield backend, None
         return
     from wbc.backends.emulator import ServoEmulator
@@ -51,7 +46,7 @@ def open_backend(name: str, robot: RobotModel, obstacles: Sequence[Any] = (), ob
     emulator = ServoEmulator(robot=robot, plant="mujoco", lockstep=dt, obstacles=obstacles, objects=objects)
     port = emulator.start()
     try:
-        with DynamixelBackend(robot, port=port, lead=lead) as backend:
+        with make_backend("dynamixel", robot, port=port, lead=lead) as backend:
             yield backend, EmulatedScene(emulator)
     finally:
         emulator.stop()
