@@ -192,3 +192,10 @@ def test_a_base_drive_never_moves_sideways_and_ends_at_rest_on_its_goal(robot):
     np.testing.assert_allclose(pose[:2], goal[:2], atol=1e-9)
     assert abs(np.angle(np.exp(1j * (pose[2] - goal[2])))) < 1e-9 and np.allclose(rate, 0.0)
     np.testing.assert_allclose(drive.at(0.0)[0], start)
+
+
+def test_the_viewer_without_a_display_exits_2(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, _, err = run(["sharp_turns", "--viewer", "--out", str(tmp_path / "out")], capsys)
+    assert code == 2 and "no display" in err and not (tmp_path / "out").exists()

@@ -29,6 +29,8 @@ translational velocity-manipulability ellipsoid.
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -298,6 +300,11 @@ class MujocoBackend(Backend):
         self.set_torque(False)
         mujoco.mj_forward(model, data)
         if self.use_viewer:
+            display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+            if sys.platform.startswith("linux") and not display:
+                # GLFW would print an error and end the process without an exception
+                raise InputError("viewer: no display (neither DISPLAY nor WAYLAND_DISPLAY is set); run without the "
+                                 "viewer, or on a desktop")
             from mujoco import viewer as mujoco_viewer  # imported late: it needs a display
 
             self._viewer = mujoco_viewer.launch_passive(model, data)
