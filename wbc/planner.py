@@ -414,6 +414,14 @@ def project_on_path(problem: HandProblem, positions: np.ndarray, xs: np.ndarray,
     return out
 
 
+def knot_ceiling(problem: HandProblem, path: PathSamples, config: PlannerConfig) -> tuple[np.ndarray, Ceiling]:
+    """The knots (K,) of ``path`` and the static ceiling there (``wbc.ceiling``), with the planner's search
+    settings: the configurations the plan chooses among, and its S* (also a reactive run's yardstick)."""
+    knots = knot_indices(path.t, path.axis, config)
+    return knots, static_ceiling(problem, path.t[knots], path.position[knots], path.axis[knots],
+                                 config.random_starts, config.restart_every, config.seed, config.keep)
+
+
 def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarray, scene: Any | None = None,
               config: PlannerConfig | None = None, chain: Chain | str = Chain.HIP_ARM,
               from_start: bool = False) -> Plan:
@@ -430,9 +438,7 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     start = time.perf_counter()
     t, positions, axes = path.t, path.position, path.axis
     problem = HandProblem(robot, side, q_start, chain, scene, config.clearance, config.limit_margin)
-    knots = knot_indices(t, axes, config)
-    ceiling = static_ceiling(problem, t[knots], positions[knots], axes[knots], config.random_starts,
-                             config.restart_every, config.seed, config.keep)
+    knots, ceiling = knot_ceiling(problem, path, config)
     if from_start:
         ev = problem.evaluate(problem.x(q_start))
         gap = float(np.linalg.norm(ev.position - positions[0]))

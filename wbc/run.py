@@ -39,14 +39,13 @@ import numpy as np
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.backends.open import open_backend
-from wbc.ceiling import static_ceiling
 from wbc.controller import Controller, standard_constraints
 from wbc.errors import ConfigError, InputError
 from wbc.ik import HandProblem
 from wbc.loop import LoopConfig, LoopResult, run_loop
 from wbc.obstacles import Scene
 from wbc.paths import PathSamples, check_clearance, check_reachable
-from wbc.planner import Plan, knot_indices, plan_path
+from wbc.planner import Plan, knot_ceiling, plan_path
 from wbc.record import SIDES, HandRecord, RunRecord
 from wbc.robot import Chain, RobotModel
 from wbc.scenario import Phase, Scenario
@@ -251,9 +250,7 @@ def path_ceiling(scenario: Scenario, robot: RobotModel, scene: Scene | None, sid
     """S* (t (K,), S (K,)) of ``path`` at the planner's knots, as the planner computes it."""
     cfg = scenario.planner
     problem = HandProblem(robot, side, q, Chain.HIP_ARM, scene, cfg.clearance, cfg.limit_margin)
-    knots = knot_indices(path.t, path.axis, cfg)
-    ceiling = static_ceiling(problem, path.t[knots], path.position[knots], path.axis[knots], cfg.random_starts,
-                             cfg.restart_every, cfg.seed, cfg.keep)
+    knots, ceiling = knot_ceiling(problem, path, cfg)
     return path.t[knots], ceiling.s_ceiling
 
 
