@@ -204,3 +204,36 @@ def test_parameters_are_validated(field):
         PenaltyParameters(**{field: -1.0})
     with pytest.raises(InputError, match=field):
         PenaltyParameters(**{field: float("nan")})
+
+
+def _old_constraint_metric(q, lo, hi, last, observed):
+    """The joint-limit constraint's own NumPy copy of the Chan–Dubey weights, as it was before the kernel
+    (kept here as the reference the kernel must match within round-off)."""
+    eps = np.minimum(1e-10, 0.25 * (hi - lo))
+    q = np.minimum(np.maximum(q, lo + eps), hi - eps)
+    g = (hi - lo) ** 2 * (2 * q - hi - lo) / (2 * (hi - q) * (q - lo)) ** 2
+    w = 1.0 + np.minimum(np.abs(g), 1e10)
+    if observed:
+        w[last * (q - 0.5 * (lo + hi)) < -1e-12] = 1.0
+    return w
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_the_chan_dubey_kernel_is_its_python_code_and_the_old_constraint_copy(seed, observed):
+    """The compiled kernel equals its own Python code bit for bit, and the constraint's former NumPy copy within
+    1e-12, on joints anywhere in (and beyond) their ranges, at rest, resting by round-off, moving either way."""
+    from wbc.analysis.penalties import chan_dubey_weights
+
+    rng = np.random.default_rng(seed)
+    n = 12
+    lo = rng.uniform(-3.0, 0.0, n)
+    hi = lo + rng.uniform(1e-3, 4.0, n)
+    q = rng.uniform(lo - 0.1, hi + 0.1)
+    q[:2] = lo[:2] + rng.uniform(0, 1e-9, 2)  # at a limit
+    last = rng.choice([-1.0, 1.0], n) * rng.choice([0.0, 1e-20, 1e-3], n)
+    compiled = chan_dubey_weights(q, lo, hi, last, observed, np.empty(n))
+    np.testing.assert_array_equal(compiled, chan_dubey_weights.py_func(q, lo, hi, last, observed, np.empty(n)))
+    np.testing.assert_allclose(compiled, _old_constraint_metric(q, lo, hi, last, observed), rtol=1e-12)
+    velocity = last if observed else None
+    np.testing.assert_array_equal(compiled, motion_joint_limit_weights(q, velocity, lo, hi))

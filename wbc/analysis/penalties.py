@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from wbc.errors import InputError
 
@@ -27,6 +28,11 @@ from wbc.errors import InputError
 LIMIT_EPS = 1e-10
 # Cap of every gradient magnitude and weight, so products and square roots stay finite.
 WEIGHT_CAP = 1e10
+# The motion-based metric weights (method.md 3, 5) drop to 1 when a joint's last step moved it away from the
+# limit or obstacle; a step × gradient product within this of zero (rad² for a joint limit, dimensionless
+# for the obstacle potential) counts as rest, which keeps the weight as an exact zero step does: the smoother's
+# round-off steps of a resting joint (~1e-20) would otherwise flip its weight by up to 1e4 from tick to tick.
+REST_PRODUCT = 1e-12
 # Smallest effective distance d − d_min used in the potential (method.md 5 edge cases), metres.
 D_EFF_MIN = 1e-6
 # Below this effective distance the robot counts as in collision: Simox's rule, the measure is 0.
@@ -127,16 +133,35 @@ def motion_joint_limit_weights(
 ) -> np.ndarray:
     """Chan–Dubey motion-based weights w (n,), the diagonal of the WLN metric W (P eq 13, method.md 3).
 
-    w_i = 1 + |g_i| when joint i moves toward its nearer limit (q̇_i^prev·(θ_i − m_i) ≥ 0, i.e. Δ|g_i| ≥ 0,
-    stationary joints included) and 1 when it moves away. ``q_prev_velocity`` None (first step) penalises
-    every joint (conservative).
+    w_i = 1 + |g_i| unless joint i last moved away from its nearer limit (q̇_i^prev·(θ_i − m_i) below
+    −``REST_PRODUCT``; a resting joint keeps its weight), then 1. ``q_prev_velocity`` None (first step)
+    penalises every joint (conservative). The formula is ``chan_dubey_weights``, which the controller's
+    joint-limit metric calls too.
     """
     q_c, lo, hi, _ = _bounds(q, q_min, q_max)
-    weight = 1.0 + np.abs(joint_limit_gradient(q, q_min, q_max))
-    if q_prev_velocity is None:
-        return weight
-    toward = np.asarray(q_prev_velocity, dtype=float) * (q_c - 0.5 * (lo + hi)) >= 0.0
-    return np.where(toward, weight, 1.0)
+    moving = q_prev_velocity is not None
+    velocity = np.asarray(q_prev_velocity, dtype=float) if moving else np.zeros_like(q_c)
+    return chan_dubey_weights(q_c, lo, hi, np.broadcast_to(velocity, q_c.shape), moving, np.empty_like(q_c))
+
+
+@njit(cache=True)
+def chan_dubey_weights(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, velocity: np.ndarray, moving: bool,
+                       out: np.ndarray) -> np.ndarray:
+    """The Chan–Dubey weights (P eqs 13-14, method.md 3) of n joints with finite bounds lo < hi (n,) into out
+    (n,), returned: w_i = 1 + min(|g_i|, ``WEIGHT_CAP``) with g_i = Δ_i² (2θ_i − θ_max − θ_min) /
+    [4 (θ_max − θ_i)² (θ_i − θ_min)²] at θ_i clamped ``LIMIT_EPS`` inside the bounds, and 1 where ``moving``
+    and velocity_i·(θ_i − m_i) < −``REST_PRODUCT`` (the last motion left the nearer limit; velocity (n,) may
+    be the last step, only its sign counts). Compiled (numba); ``.py_func`` is the same code in Python."""
+    for i in range(q.shape[0]):
+        span = hi[i] - lo[i]
+        eps = min(LIMIT_EPS, 0.25 * span)
+        qc = min(max(q[i], lo[i] + eps), hi[i] - eps)
+        g = span * span * (2.0 * qc - hi[i] - lo[i]) / (4.0 * (hi[i] - qc) ** 2 * (qc - lo[i]) ** 2)
+        w = 1.0 + min(abs(g), WEIGHT_CAP)
+        if moving and velocity[i] * (qc - 0.5 * (lo[i] + hi[i])) < -REST_PRODUCT:
+            w = 1.0
+        out[i] = w
+    return out
 
 
 def joint_limit_factor(

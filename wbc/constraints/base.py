@@ -23,12 +23,6 @@ import numpy as np
 from wbc.robot import RobotModel
 from wbc.tasks.base import Objective
 
-# The motion-based metric weights (method.md 3, 5) drop to 1 when a joint's last step moved it away from the
-# limit or obstacle; a step × gradient product within this of zero (rad² for a joint limit, dimensionless
-# for the obstacle potential) counts as rest, which keeps the weight as an exact zero step does: the smoother's
-# round-off steps of a resting joint (~1e-20) would otherwise flip its weight by up to 1e4 from tick to tick.
-REST_PRODUCT = 1e-12
-
 
 @dataclass
 class Bounds:

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.analysis.penalties import LIMIT_EPS, WEIGHT_CAP
-from wbc.constraints.base import REST_PRODUCT, Bounds, Constraint
+from wbc.analysis.penalties import chan_dubey_weights
+from wbc.constraints.base import Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 
@@ -55,11 +55,9 @@ class JointLimitConstraint(Constraint):
         self.index = np.flatnonzero(np.isfinite(lim.q_min) & np.isfinite(lim.q_max))
         n = self.index.size
         lo, hi = lim.q_min[self.index], lim.q_max[self.index]
-        self._lo, self._hi, self._mid, self._span2 = lo, hi, 0.5 * (lo + hi), (hi - lo) ** 2
+        self._lo, self._hi = lo, hi
         margin_b = np.minimum(margin, 0.25 * (hi - lo))  # a margin never closes a range
         self._lo_margin, self._hi_margin = lo + margin_b, hi - margin_b
-        eps = np.minimum(LIMIT_EPS, 0.25 * (hi - lo))
-        self._lo_eps, self._hi_eps = lo + eps, hi - eps
         # Both sides stacked, (2n,): [distance to the upper margin; distance to the lower margin].
         a = np.tile(braking * lim.acceleration[self.index], 2)
         j = np.tile(lim.jerk[self.index], 2)
@@ -85,10 +83,7 @@ class JointLimitConstraint(Constraint):
         self._last, self._previous = np.zeros(n), np.zeros(n)
         self._change = np.empty(2 * n)
         self._change_hi, self._change_lo = self._change[:n], self._change[n:]
-        self._mq, self._mg, self._mt, self._mw = (np.empty(n) for _ in range(4))  # metric work buffers
-        self._hi2, self._cap, self._one = 2.0 * hi, np.full(n, WEIGHT_CAP), np.ones(n)
-        self._rest = np.full(n, -REST_PRODUCT)
-        self._away = np.empty(n, dtype=bool)
+        self._mw = np.empty(n)  # the metric of the bounded joints when they are not one slice
         self._beyond = np.zeros(2 * n, dtype=bool)
         self._dt = np.nan
         self.weighting = weighting
@@ -164,33 +159,13 @@ class JointLimitConstraint(Constraint):
         return self._bounds
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
-        """w (nv,): ``wbc.analysis.penalties.motion_joint_limit_weights`` on the bounded joints (the same
-        formula, P eq 14, on precomputed ranges and reused buffers: the generic function costs ~10x more per
-        tick)."""
+        """w (nv,): ``wbc.analysis.penalties.chan_dubey_weights`` on the bounded joints, their last step as
+        the motion (1 on the others)."""
         if not self.weighting:
             return None
-        lo, hi = self._lo, self._hi
-        q, g, t, w = self._mq, self._mg, self._mt, self._metric_sel
-        np.maximum(robot.q[self._sel], self._lo_eps, out=q)
-        np.minimum(q, self._hi_eps, out=q)
-        # g = span²·(2q − hi − lo) / (4·((hi − q)(q − lo))²), the 4 as (2(hi − q)·(q − lo))² (exact: a power of 2)
-        np.add(q, q, out=g)
-        np.subtract(self._hi2, g, out=t)
-        g -= hi
-        g -= lo
-        g *= self._span2
-        t *= np.subtract(q, lo, out=w)
-        np.square(t, out=t)
-        g /= t
-        np.abs(g, out=g)
-        np.minimum(g, self._cap, out=w)
-        w += self._one
-        if self._observed:  # no weight unless the joint last moved toward its nearer limit
-            np.subtract(q, self._mid, out=t)
-            t *= self._last
-            w[np.less(t, self._rest, out=self._away)] = 1.0  # moved away by more than round-off
+        chan_dubey_weights(robot.q[self._sel], self._lo, self._hi, self._last, self._observed, self._metric_sel)
         if not self._contiguous:
-            self._metric[self._sel] = w
+            self._metric[self._sel] = self._metric_sel
         return self._metric
 
     def observe(self, step: np.ndarray) -> None:

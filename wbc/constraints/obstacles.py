@@ -56,8 +56,8 @@ import math
 
 import numpy as np
 
-from wbc.analysis.penalties import D_EFF_MIN, WEIGHT_CAP, PenaltyParameters
-from wbc.constraints.base import REST_PRODUCT, Constraint, Rows
+from wbc.analysis.penalties import D_EFF_MIN, REST_PRODUCT, WEIGHT_CAP, PenaltyParameters
+from wbc.constraints.base import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.fields import number
 from wbc.obstacles import Scene
