@@ -237,3 +237,35 @@ def test_the_chan_dubey_kernel_is_its_python_code_and_the_old_constraint_copy(se
     np.testing.assert_allclose(compiled, _old_constraint_metric(q, lo, hi, last, observed), rtol=1e-12)
     velocity = last if observed else None
     np.testing.assert_array_equal(compiled, motion_joint_limit_weights(q, velocity, lo, hi))
+
+
+def _old_obstacle_metric(d, jac, rho, alpha, beta, d_min, last):
+    """The obstacle constraint's former NumPy copy of P eqs 19-22 (the reference the kernels must match)."""
+    d_eff = np.maximum(d - d_min, 1e-6)
+    grad = (-rho * np.exp(-alpha * d_eff) * d_eff**-beta * (alpha + beta / d_eff)) @ jac
+    weight = np.minimum(1.0 + np.abs(grad), 1e10)
+    if last is not None:
+        weight[last * grad < -1e-12] = 1.0
+    return weight
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([1.0, 2.0]))
+def test_the_obstacle_kernels_are_their_python_code_and_the_old_constraint_copy(seed, observed, beta):
+    """``obstacle_gradient`` and ``motion_weights_from_gradient`` compiled equal their Python code bit for bit,
+    and the constraint's former NumPy copy within 1e-12 relative, for pairs near, touching, far and beyond the
+    cutoff (inf), and joints at rest, resting by round-off or moving either way."""
+    from wbc.analysis.penalties import motion_weights_from_gradient, obstacle_gradient
+
+    rng = np.random.default_rng(seed)
+    pairs, n = 7, 11
+    d = rng.choice([1e-9, 0.005, 0.03, 0.2, np.inf], pairs) * rng.uniform(0.5, 1.5, pairs)
+    jac = rng.normal(size=(pairs, n))
+    last = rng.choice([-1.0, 1.0], n) * rng.choice([0.0, 1e-20, 1e-3], n) if observed else None
+    rho, alpha, d_min = rng.uniform(0.5, 2.0), rng.uniform(5.0, 60.0), rng.choice([0.0, 0.01])
+    grad = obstacle_gradient(d, jac, rho, alpha, beta, d_min, np.empty(n))
+    np.testing.assert_array_equal(grad, obstacle_gradient.py_func(d, jac, rho, alpha, beta, d_min, np.empty(n)))
+    step = last if observed else np.zeros(n)
+    weights = motion_weights_from_gradient(grad, step, observed, np.empty(n))
+    np.testing.assert_array_equal(weights, motion_weights_from_gradient.py_func(grad, step, observed, np.empty(n)))
+    np.testing.assert_allclose(weights, _old_obstacle_metric(d, jac, rho, alpha, beta, d_min, last), rtol=1e-12)

@@ -219,8 +219,8 @@ def obstacle_potential_gradient(
     if distance_jacobian.shape[0] != d.size:
         raise InputError(f"distance_jacobian: shape {distance_jacobian.shape}, expected ({d.size}, n) for "
                          f"{d.size} distances")
-    fprime = obstacle_potential_derivative(d, rho, alpha, beta, d_min)
-    return np.clip(fprime @ distance_jacobian, -WEIGHT_CAP, WEIGHT_CAP)
+    gradient = obstacle_gradient(d, distance_jacobian, rho, alpha, beta, d_min, np.empty(distance_jacobian.shape[1]))
+    return np.clip(gradient, -WEIGHT_CAP, WEIGHT_CAP)
 
 
 def in_collision(d: np.ndarray | float, d_min: float = 0.0) -> bool:
@@ -249,14 +249,45 @@ def motion_obstacle_weights(
 ) -> np.ndarray:
     """Motion-based obstacle weights o (n,) for the WLN metric (method.md 5, the Chan–Dubey analogue).
 
-    o_i = 1 + |∇F_i| when the previous motion of joint i raised the potential (q̇_i ∇F_i ≥ 0: it closes the
-    gap, Δγ_i ≥ 0), else 1; None (first step) penalises every joint. Combine as W = diag(w_i·o_i).
+    o_i = 1 + |∇F_i| (capped at ``WEIGHT_CAP``) unless the previous motion of joint i lowered the potential
+    (q̇_i ∇F_i below −``REST_PRODUCT``: it opened the gap; a resting joint keeps its weight), then 1; None
+    (first step) penalises every joint. Combine as W = diag(w_i·o_i). The formula is
+    ``motion_weights_from_gradient``, which the controller's obstacle metric calls too.
     """
     grad = np.asarray(potential_gradient, dtype=float)
-    weight = np.minimum(1.0 + np.abs(grad), WEIGHT_CAP)
-    if q_prev_velocity is None:
-        return weight
-    return np.where(np.asarray(q_prev_velocity, dtype=float) * grad >= 0.0, weight, 1.0)
+    moving = q_prev_velocity is not None
+    velocity = np.asarray(q_prev_velocity, dtype=float) if moving else np.zeros_like(grad)
+    return motion_weights_from_gradient(grad, np.broadcast_to(velocity, grad.shape), moving, np.empty_like(grad))
+
+
+@njit(cache=True)
+def obstacle_gradient(d: np.ndarray, jacobian: np.ndarray, rho: float, alpha: float, beta: float, d_min: float,
+                      out: np.ndarray) -> np.ndarray:
+    """∇F = Σ_p f′(d_p) ∂d_p/∂θ (P eqs 18, 20, 21; method.md 5) into out (n,), returned: d (p,) m, jacobian
+    (p, n); f′(d) = −ρ e^{−α d} d^{−β} (α + β/d) on d_eff = max(d − d_min, ``D_EFF_MIN``); a pair at d = inf
+    adds 0. Compiled (numba); ``.py_func`` is the same code in Python."""
+    out[:] = 0.0
+    for p in range(d.shape[0]):
+        de = max(d[p] - d_min, D_EFF_MIN)
+        fprime = -rho * np.exp(-alpha * de) * de ** -beta * (alpha + beta / de)
+        if fprime == 0.0:
+            continue
+        for j in range(out.shape[0]):
+            out[j] += fprime * jacobian[p, j]
+    return out
+
+
+@njit(cache=True)
+def motion_weights_from_gradient(gradient: np.ndarray, velocity: np.ndarray, moving: bool,
+                                 out: np.ndarray) -> np.ndarray:
+    """o_i = min(1 + |∇F_i|, ``WEIGHT_CAP``), or 1 where ``moving`` and velocity_i·∇F_i < −``REST_PRODUCT``
+    (``motion_obstacle_weights``; velocity (n,) may be the last step, only its sign counts), into out (n,)."""
+    for j in range(gradient.shape[0]):
+        w = min(1.0 + abs(gradient[j]), WEIGHT_CAP)
+        if moving and velocity[j] * gradient[j] < -REST_PRODUCT:
+            w = 1.0
+        out[j] = w
+    return out
 
 
 def obstacle_diagnostic(o_minus: np.ndarray, o_plus: np.ndarray) -> float:

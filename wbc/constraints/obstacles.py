@@ -56,7 +56,7 @@ import math
 
 import numpy as np
 
-from wbc.analysis.penalties import D_EFF_MIN, REST_PRODUCT, WEIGHT_CAP, PenaltyParameters
+from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradient, obstacle_gradient
 from wbc.constraints.base import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.fields import number
@@ -138,8 +138,8 @@ class ObstacleConstraint(Constraint):
         self._a_max = scene.robot.limits.acceleration
         self._labels = [f"{a}|{b}" for a, b in scene.pairs]
         self._dt = None
-        self._zero, self._rest = np.array(0.0), np.array(-REST_PRODUCT)
-        self._metric_penalty: PenaltyParameters | None = None
+        self._zero = np.array(0.0)
+        self._gradient, self._weight = np.empty(scene.robot.nv), np.empty(scene.robot.nv)  # the metric's buffers
 
     def distances(self, robot: RobotModel):
         """This tick's ``DistanceQuery`` (one scene query per configuration, shared with the metric)."""
@@ -248,46 +248,17 @@ class ObstacleConstraint(Constraint):
         return Objective.least_squares(root_w * jac[inside], -root_w * (self.d_s - dist[inside]) * rate)
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
-        """o (nv,): ``motion_obstacle_weights(obstacle_potential_gradient(d, ∂d/∂q))`` of
-        ``wbc.analysis.penalties`` over this constraint's pairs (the same formulas, P eqs 19-22, inlined:
-        the generic functions cost several times more per tick)."""
+        """o (nv,): ``wbc.analysis.penalties.motion_weights_from_gradient`` of ``obstacle_gradient`` over this
+        constraint's pairs (P eqs 19-22), the last step as the motion."""
         if not self.weighting:
             return None
         _, dist, jac = self._pairs(robot)
         if dist.size == 0:
             return None
         p = self.penalty
-        if p is not self._metric_penalty:  # its constants as 0-d arrays (see ``_set_dt``), per parameter set
-            self._metric_penalty = p
-            self._metric_constants = tuple(np.array(c) for c in (p.d_min, D_EFF_MIN, -p.alpha, p.alpha, -1.0, 1.0,
-                                                                  WEIGHT_CAP))
-        d_min, d_eff_min, minus_alpha, alpha, minus_one, one, cap = self._metric_constants
-        d_eff = np.maximum(dist - d_min if p.d_min else dist, d_eff_min)
-        # f′ = −ρ e^{−α d} d^{−β} (α + β/d)
-        fprime = np.multiply(d_eff, minus_alpha)
-        np.exp(fprime, out=fprime)
-        if p.beta == 1.0:  # the sign of −ρ rides on −1/d (exact), ρ on the gradient
-            inv = np.divide(minus_one, d_eff)
-            fprime *= inv
-            np.subtract(alpha, inv, out=inv)  # α + 1/d
-            fprime *= inv
-            grad = fprime.dot(jac)  # (ndarray.dot: the @ operator costs ~0.3 us more)
-            if p.rho != 1.0:
-                grad *= p.rho
-        else:
-            inv = np.divide(one, d_eff)
-            fprime *= inv**p.beta
-            inv *= p.beta
-            inv += alpha
-            fprime *= inv
-            grad = fprime.dot(jac)
-            grad *= -p.rho
-        weight = np.abs(grad)
-        weight += one
-        np.minimum(weight, cap, out=weight)
-        if self._last_step is not None:
-            weight[self._last_step * grad < self._rest] = 1.0  # this joint's last motion lowered the potential
-        return weight
+        grad = obstacle_gradient(dist, jac, p.rho, p.alpha, p.beta, p.d_min, self._gradient)
+        moving = self._last_step is not None
+        return motion_weights_from_gradient(grad, self._last_step if moving else grad, moving, self._weight)
 
     def _stop_floor(self, dist: np.ndarray) -> np.ndarray:
         """The distance (m) a stop must keep, per pair at distance ``dist``: d_s plus the sampling margin, or the
