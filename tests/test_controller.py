@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import random_q
-from wbc.base_kinematics import lateral_row, wheel_speeds
+from wbc.base_kinematics import base_speed_limits, lateral_row, wheel_speeds
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import ConfigError
 from wbc.obstacles import Scene
@@ -51,7 +51,8 @@ def hand_tasks(robot: RobotModel, gain: float = 0.05):
 
 def check_invariants(robot: RobotModel, q0: np.ndarray, commands: list, scene=None, d_stop=None) -> None:
     lim = robot.limits
-    v_max = np.r_[min(lim.velocity[0], 0.64), lim.velocity[2], lim.velocity[3:]]
+    # the base's forward and yaw limits scaled as the controller scales them to keep the wheels in theirs
+    v_max = np.r_[base_speed_limits(lim.velocity[0], lim.velocity[2], robot.description.base), lim.velocity[3:]]
     a_max = np.r_[lim.acceleration[0], lim.acceleration[2], lim.acceleration[3:]]
     lo, hi = np.minimum(lim.q_min, q0), np.maximum(lim.q_max, q0)
     prev = np.zeros(a_max.size)
@@ -154,6 +155,22 @@ def test_reachable_target_is_reached(robot):
     check_invariants(robot, q0, commands)
 
 
+def test_far_target_drives_the_base_at_its_forward_limit(robot):
+    """A target 5 m ahead: the base's forward speed reaches the bound check_invariants holds it to, so that bound is
+    the controller's own (a looser one would be reached by nobody, a tighter one exceeded)."""
+    q0 = robot.q_home.copy()
+    robot.update(q0)
+    left, right, posture = hand_tasks(robot)
+    right.weight = np.zeros(6)
+    left.set_target(robot.position(left.frame) + np.array([5.0, 0.0, 0.0]))
+    ctl = Controller(robot, [left, right, posture], standard_constraints(robot), dt=DT)
+    commands = rollout(ctl, q0, 150)
+    check_invariants(robot, q0, commands)
+    lim = robot.limits
+    bound = base_speed_limits(lim.velocity[0], lim.velocity[2], robot.description.base)[0]
+    assert max(smoother_velocity(robot, cmd)[0] for cmd in commands) == pytest.approx(bound, rel=1e-9)
+
+
 def test_dual_arm_hold_keeps_relative_pose(robot):
     q0 = robot.q_home.copy()
     q0[robot.indices(["left_elbow_pitch", "right_elbow_pitch"])] = -0.9
@@ -247,6 +264,19 @@ def test_command_fields_hold_what_they_name(robot):
         cmd = ctl.tick(RobotState(t=1.0, q=state_q, dq=np.zeros_like(q)))
         assert cmd.t == 1.0 + DT and cmd.braking is braking
         assert cmd.q.shape == (robot.nq,) and cmd.dq.shape == (robot.nv,) and cmd.wheel_speeds.shape == (2,)
+
+
+def test_base_speed_box_is_the_largest_inside_the_wheel_limit(robot):
+    """``base_speed_limits`` against ``wheel_speeds``: no corner of the box turns a wheel past ``max_wheel_speed``,
+    and limits that had to be scaled keep their ratio with the fastest corner exactly at the wheel limit."""
+    lim, base = robot.limits, robot.description.base
+    for forward, yaw_rate in ((lim.velocity[0], lim.velocity[2]), (0.1, 0.2), (2.0, 0.1), (0.1, 5.0)):
+        v, w = base_speed_limits(forward, yaw_rate, base)
+        fastest = max(np.abs(wheel_speeds(sv * v, sw * w, base)).max() for sv in (-1, 1) for sw in (-1, 1))
+        assert fastest <= base.max_wheel_speed * (1 + 1e-12)
+        if (v, w) != (forward, yaw_rate):
+            assert v < forward and v / w == pytest.approx(forward / yaw_rate)
+            assert fastest == pytest.approx(base.max_wheel_speed)
 
 
 def test_smoother_filter_holds_a_joint_the_qp_drives_into_its_limit(robot):

@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
-from wbc.base_kinematics import lateral_row
+from wbc.base_kinematics import base_speed_limits, lateral_row
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import InputError
 from wbc.obstacles import Scene, load_obstacles
@@ -49,10 +49,9 @@ class Checker:
     def __init__(self, robot: RobotModel, scene: Scene, q0: np.ndarray) -> None:
         lim, g = robot.limits, robot.description.base
         self.robot, self.scene, self.geometry = robot, scene, g
-        # Ruckig's DoFs as the controller maps the base: [forward path, yaw, joints]
-        self.v_max = np.r_[min(lim.velocity[0], g.wheel_radius * g.max_wheel_speed),
-                           min(lim.velocity[2], 2 * g.wheel_radius * g.max_wheel_speed / g.track_width),
-                           lim.velocity[3:]]
+        # Ruckig's DoFs as the controller maps the base: [forward path, yaw, joints], the base's two limits scaled
+        # together so that forward and turning at once keep the wheels in theirs
+        self.v_max = np.r_[base_speed_limits(lim.velocity[0], lim.velocity[2], g), lim.velocity[3:]]
         self.a_max = np.r_[lim.acceleration[0], lim.acceleration[2], lim.acceleration[3:]]
         self.data = mujoco.MjData(scene.model)  # the scene's simulation model, not its query model
         ids = [(scene.model.geom(a).id, scene.model.geom(b).id) for a, b in scene.pairs]
