@@ -255,15 +255,46 @@ def test_bad_state_and_failing_task_brake_without_raising(robot):
 
 
 def test_command_fields_hold_what_they_name(robot):
-    """The command is built positionally: each field carries its own quantity, on a normal and a braking tick."""
-    robot.update(robot.q_home)
-    left, right, posture = hand_tasks(robot)
+    """The command is built positionally: each field carries its own quantity, on normal and braking ticks. On a
+    perfect plant q is the integral of dq (the trapezoid of a jerk-bounded velocity, error <= jerk·dt³/12)."""
+    q0 = robot.q_home.copy()  # all zeros, as dq at rest is: a base pose of its own tells them apart
+    q0[:3] = (0.3, -0.2, 0.4)
+    robot.update(q0)
+    left, right, posture = hand_tasks(robot, gain=0.2)
+    left.set_target(robot.position(left.frame) + np.array([0.4, 0.1, 0.05]))  # the base and the joints move
     ctl = Controller(robot, [left, right, posture], standard_constraints(robot), dt=DT)
-    q = robot.q_home.copy()
-    for braking, state_q in ((False, q), (True, np.full_like(q, np.nan))):
-        cmd = ctl.tick(RobotState(t=1.0, q=state_q, dq=np.zeros_like(q)))
-        assert cmd.t == 1.0 + DT and cmd.braking is braking
-        assert cmd.q.shape == (robot.nq,) and cmd.dq.shape == (robot.nv,) and cmd.wheel_speeds.shape == (2,)
+    # 1e-7: the base's x and y integrate along the heading at the step's midpoint
+    atol = robot.limits.jerk * DT**3 / 12 * (1 + 1e-9) + np.r_[1e-7, 1e-7, np.zeros(robot.nv - 2)]
+
+    def check_step(prev_q, prev_dq, cmd, rows=slice(None)):
+        step = cmd.q - prev_q - 0.5 * DT * (prev_dq + cmd.dq)
+        assert np.all(np.abs(step[rows]) <= atol[rows]), f"q is not the integral of dq: {step}"
+
+    commands = rollout(ctl, q0, 30)
+    check_invariants(robot, q0, commands)  # the wheel speeds are dq's base twist's
+    prev_q, prev_dq = q0, np.zeros(robot.nv)
+    for k, cmd in enumerate(commands):
+        assert cmd.t == pytest.approx(k * DT + DT) and cmd.braking is False
+        check_step(prev_q, prev_dq, cmd)
+        prev_q, prev_dq = cmd.q, cmd.dq
+    forward = smoother_velocity(robot, commands[-1])[0]
+    assert forward > 0.05 and np.abs(commands[-1].dq[3:]).max() > 0.5  # not a rest where q and dq cannot differ
+
+    class Broken(PostureTask):
+        def compute_qp_objective(self, robot):
+            raise RuntimeError("boom")
+
+    ctl.tasks.append(Broken(robot))  # a failed solve on a good state: brakes from the measured q
+    brake = ctl.tick(RobotState(t=1.0, q=prev_q, dq=prev_dq))
+    assert brake.t == 1.0 + DT and brake.braking is True
+    check_step(prev_q, prev_dq, brake)
+    v = smoother_velocity(robot, brake)
+    np.testing.assert_allclose(brake.wheel_speeds, wheel_speeds(v[0], v[1], robot.description.base), atol=1e-12)
+    ctl.tasks.pop()
+    bad = ctl.tick(RobotState(t=2.0, q=np.full(robot.nq, np.nan), dq=brake.dq))  # no q: from the last command
+    assert bad.t == 2.0 + DT and bad.braking is True
+    # x and y go on from the model's base pose, the last measured one: a tick behind the last command's here
+    check_step(brake.q, brake.dq, bad, rows=slice(2, None))
 
 
 def test_base_speed_box_is_the_largest_inside_the_wheel_limit(robot):
