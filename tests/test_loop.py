@@ -271,10 +271,17 @@ def test_controller_exception_brakes_then_disables_and_is_returned(robot, tmp_pa
     assert log.ticks[-1]["braking"] and [e["event"] for e in log.events] == ["start", "fault", "stop"]
 
 
-@pytest.mark.parametrize("found", [signal.default_int_handler, signal.SIG_IGN], ids=["default", "ignored"])
+def _own_handler(signum, frame):
+    pass
+
+
+@pytest.mark.parametrize("found", [signal.default_int_handler, signal.SIG_IGN, _own_handler],
+                         ids=["default", "ignored", "own"])
 def test_ctrl_c_brakes_and_keeps_holding(robot, tmp_path, found):
+    """Whatever SIGINT handler the run starts with (the one pytest inherited is set aside: SIG_IGN in a background
+    job or under nohup), Ctrl-C brakes to a hold with torque on and that handler is back after the run."""
     backend = FaultySim(robot)
-    outer = signal.signal(signal.SIGINT, found)  # SIG_IGN: as in a background job or under nohup
+    outer = signal.signal(signal.SIGINT, found)
     try:
         before = signal.getsignal(signal.SIGINT)
 
@@ -287,7 +294,8 @@ def test_ctrl_c_brakes_and_keeps_holding(robot, tmp_path, found):
     finally:
         signal.signal(signal.SIGINT, outer)
     assert result.reason == "interrupted" and not result.torque_disabled and backend.torque_on()
-    assert log.ticks[-1]["braking"] and len(log.ticks) == 21 + int(0.02 * RATE) + 1
+    braking = assert_braked_within_limits(backend, log, hold_tick=21)  # the signal lands in tick 20's controller
+    assert braking[0]["k"] == 21 and log.ticks[-1]["braking"] and len(log.ticks) == 21 + int(0.02 * RATE) + 1
 
 
 @pytest.mark.parametrize("disable", [False, True])
