@@ -31,10 +31,10 @@ def chain_jacobian(robot: RobotModel, chain: str, span: Chain | str = Chain.HIP_
     'relative' ignores ``span``: its columns are [left arm, right arm] (torso columns are identically zero).
     """
     if chain == "relative":
-        J = relative_jacobian(
-            robot.placement(robot.hand_frame("left")), robot.placement(robot.hand_frame("right")),
-            robot.jacobian(robot.hand_frame("left"), "local"), robot.jacobian(robot.hand_frame("right"), "local"),
-        )
+        left, right = robot.hand_frame("left"), robot.hand_frame("right")
+        T_left, T_right = robot.placement(left), robot.placement(right)
+        J = relative_jacobian(T_left.rotation, T_left.translation, T_right.translation, robot.jacobian(left),
+                              robot.jacobian(right))
         cols = np.concatenate([robot.group_indices["left_arm"], robot.group_indices["right_arm"]])
         return J[:, cols], cols
     if chain not in CHAINS:

@@ -61,41 +61,38 @@ def test_alignment_and_posture_objectives_match_the_base_formula(robot, hold):
             assert np.allclose(fast.c, generic.c, rtol=1e-12, atol=1e-14)
 
 
-def test_pose_tasks_follow_updates_and_the_robot_they_are_given(robot):
-    """The pose tasks read placements through views taken once per robot data and frame: across updates, across
-    two robot models, after a change of frame and of the robot's data the term is the one a fresh task gives."""
+def test_frame_task_follows_updates_and_the_robot_it_is_given(robot):
+    """The frame task reads its placement through views taken once per robot data and frame: across updates,
+    across two robot models, after a change of frame and of the robot's data the term is the one a fresh task
+    gives."""
     rng = np.random.default_rng(62)
     other = RobotModel("humanoid15")
-    frame, relative = _tasks(robot, "pose")
+    frame = _tasks(robot, "pose")[0]
     target = pin.SE3(pin.exp3(rng.standard_normal(3)), rng.standard_normal(3))
     for model in (robot, robot, other, robot, other):
         model.update(random_q(model, rng))
-        fresh_frame, fresh_relative = _tasks(model, "pose")
-        for task, fresh in ((frame, fresh_frame), (relative, fresh_relative)):
-            task.set_target(target)
-            fresh.set_target(target)
-            ours, theirs = task.compute_qp_objective(model), fresh.compute_qp_objective(model)
-            np.testing.assert_array_equal(ours.A, theirs.A)
-            np.testing.assert_array_equal(ours.r, theirs.r)
-            e, J = task.compute_error_and_jacobian(model)
-            e_fresh, J_fresh = fresh.compute_error_and_jacobian(model)
-            np.testing.assert_array_equal(e, e_fresh)
-            np.testing.assert_array_equal(J, J_fresh)
-    # on the robot of the last evaluation: frames reassigned after use, then a replaced data, are followed too
+        fresh = _tasks(model, "pose")[0]
+        frame.set_target(target)
+        fresh.set_target(target)
+        ours, theirs = frame.compute_qp_objective(model), fresh.compute_qp_objective(model)
+        np.testing.assert_array_equal(ours.A, theirs.A)
+        np.testing.assert_array_equal(ours.r, theirs.r)
+        e, J = frame.compute_error_and_jacobian(model)
+        e_fresh, J_fresh = fresh.compute_error_and_jacobian(model)
+        np.testing.assert_array_equal(e, e_fresh)
+        np.testing.assert_array_equal(J, J_fresh)
+    # on the robot of the last evaluation: a frame reassigned after use, then a replaced data, are followed too
     frame.frame = model.hand_frame("right")
-    relative.frame, relative.root = relative.root, relative.frame
     weights = {"position_weight": [100.0, 50.0, 20.0], "orientation_weight": [1.0, 2.0, 3.0], "gain": 0.3,
                "lm_damping": 0.1}
     for replace_data in (False, True):
         if replace_data:
             model.data = model.model.createData()
         model.update(random_q(model, rng))
-        fresh_frame = FrameTask(model, "right", **weights)
-        fresh_relative = RelativeFrameTask(model, frame=relative.frame, root=relative.root, **weights)
-        for task, fresh in ((frame, fresh_frame), (relative, fresh_relative)):
-            fresh.set_target(target)
-            np.testing.assert_array_equal(task.compute_qp_objective(model).A, fresh.compute_qp_objective(model).A)
-            np.testing.assert_array_equal(task.compute_error(model), fresh.compute_error(model))
+        fresh = FrameTask(model, "right", **weights)
+        fresh.set_target(target)
+        np.testing.assert_array_equal(frame.compute_qp_objective(model).A, fresh.compute_qp_objective(model).A)
+        np.testing.assert_array_equal(frame.compute_error(model), fresh.compute_error(model))
 
 
 @pytest.mark.parametrize("kind", [FrameTask, RelativeFrameTask])

@@ -1,5 +1,5 @@
-"""RelativeFrameTask: Jacobian vs finite differences, J_rel vs wbc.analysis, objective vs its former world-axes
-form, mink parity, inputs, closed loop."""
+"""RelativeFrameTask: Jacobian vs finite differences, objective vs its former world-axes form, mink parity, inputs,
+closed loop."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error, worst_mink_mismatch
-from wbc.analysis.relative import relative_jacobian
 from wbc.errors import InputError
 from wbc.tasks.base import saturate
 from wbc.tasks.frame import pose_target_rate
@@ -22,7 +21,7 @@ def _random_target(robot, rng) -> pin.SE3:
     return robot.placement("left_hand_tip").actInv(robot.placement("right_hand_tip"))
 
 
-def test_jacobian_matches_finite_differences_and_analysis(robot):
+def test_jacobian_matches_finite_differences(robot):
     rng = np.random.default_rng(30)
     task = RelativeFrameTask(robot)
     worst = 0.0
@@ -31,10 +30,6 @@ def test_jacobian_matches_finite_differences_and_analysis(robot):
         q = random_q(robot, rng)
         robot.update(q)
         J_rel = task.relative_jacobian(robot)
-        expected = relative_jacobian(robot.placement("left_hand_tip"), robot.placement("right_hand_tip"),
-                                     robot.jacobian("left_hand_tip", "local"),
-                                     robot.jacobian("right_hand_tip", "local"))
-        assert np.abs(J_rel - expected).max() < 1e-12
         assert np.abs(J_rel[:, robot.group_indices["hip"]]).max() < 1e-12  # method.md 1: exact zero block
         if np.linalg.norm(task.compute_error(robot)[3:]) > 2.8:
             continue

@@ -110,13 +110,12 @@ def saturated_pose_error(e: np.ndarray, rows: slice, limit: float) -> np.ndarray
 class PoseObjective:
     """The QP term ‖√W (J_e Δq + gain·e − dt·ṙ)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
 
-    With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``), J_e = L·Ω·J where
-    Ω (6, 6) optionally rotates J into those axes (``RelativeFrameTask``) and L = blkdiag(I₃, Jlog₃(R_err)ᵀ)
-    (module docstring). One 6×6 row transform B = √W·L·Ω and one product give the rows Ã = B J (k, nv) of
+    With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``, J_rel for
+    ``RelativeFrameTask``), J_e = L·J where L = blkdiag(I₃, Jlog₃(R_err)ᵀ) (module docstring). One 6×6 row
+    transform B = √W·L and one product give the rows Ã = B J (k, nv) of
     the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
     ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``):
-    the fewest NumPy calls per tick. The buffers
-    belong to one task, so one instance per task.
+    the fewest NumPy calls per tick. The buffers belong to one task, so one instance per task.
     """
 
     def __init__(self, rows: slice) -> None:
@@ -124,33 +123,26 @@ class PoseObjective:
         self._B = np.zeros((6, 6))  # off-diagonal blocks stay zero: position and rotation are decoupled
         self._e = np.empty(6)
         # views made once: each slice costs a NumPy call per tick
-        self._B_rows, self._B_p, self._B_R = self._B[rows], self._B[:3, :3], self._B[3:, 3:]
+        self._B_rows, self._B_R = self._B[rows], self._B[3:, 3:]
         self._e_rows, self._e_p, self._e_R = self._e[rows], self._e[:3], self._e[3:]
         self._position, self._orientation = rows.start == 0, rows.stop == 6
         self._weight: float | np.ndarray | None = None  # the task weight the weight-dependent members were set from
         self._gain: float | None = None  # the gain ``_gain_sw`` was set from
 
     def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
-                 p_target: np.ndarray, rotation: np.ndarray | None = None, twist: np.ndarray | None = None
-                 ) -> Objective:
-        """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω]; ``rotation``
-        (3, 3) is Ω's block (J's axes to the error's axes), None for the identity; ``twist`` (6,) the target's
-        twist in the error's axes, None at rest."""
+                 p_target: np.ndarray, twist: np.ndarray | None = None) -> Objective:
+        """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω] in the error's axes;
+        ``twist`` (6,) the target's twist in those axes, None at rest."""
         if task.weight is not self._weight or task.gain != self._gain:  # the weight or the gain was set
             self._set_weights(task)
         if self._position:
             np.subtract(p, p_target, out=self._e_p)
             saturate(self._e_p, task.max_position_error)
-            if rotation is not None:
-                np.multiply(self._sw_p, rotation, out=self._B_p)
         if self._orientation:
             R_err = np.dot(R, R_target.T)
             self._e_R[...] = pin.log3(R_err)
             J_log = pin.Jlog3(R_err)
-            L = J_log.T
-            if rotation is not None:
-                L = np.dot(L, rotation)
-            np.multiply(self._sw_R, L, out=self._B_R)
+            np.multiply(self._sw_R, J_log.T, out=self._B_R)
         mu = 0.0
         if task.lm_damping > 0.0:
             sw_e = self._sw * self._e_rows
@@ -166,13 +158,13 @@ class PoseObjective:
         return PoseObjective, (self.rows,)
 
     def _set_weights(self, task: Task) -> None:
-        """√W over the rows, the diagonal position block of B (rotated per call when Ω is given) and gain·√W."""
+        """√W over the rows, the diagonal position block of B and gain·√W."""
         rows = self.rows
         sw = task.row_sqrt_weights(rows.stop - rows.start)
         sw_col = np.zeros((6, 1))
         sw_col[rows, 0] = sw
-        self._sw_p, self._sw_R = sw_col[:3], sw_col[3:]
-        self._B_p[...] = np.diag(sw_col[:3, 0])
+        self._sw_R = sw_col[3:]
+        self._B[:3, :3] = np.diag(sw_col[:3, 0])
         self._sw, self._weight, self._gain, self._gain_sw = sw, task.weight, task.gain, task.gain * sw
 
 

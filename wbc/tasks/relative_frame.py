@@ -6,10 +6,10 @@ both hands move. Error (6,) (or 3 rows in 'position' / 'orientation' mode), in l
     e_p = p_left_right − p_left_target                     metres
     e_R = log₃(R_left_right · R_left_targetᵀ)              radians
 
-Jacobian: the relative Jacobian J_rel (6, nv) of method.md 1, [ṗ_LR^L; ω_LR^L] = J_rel q̇, built from the
-cached LWA Jacobians in the Jamisola–Roberts form J_rel = Ω(J_R − Ψ(r)J_L), r = p_R − p_L, Ω = blkdiag(Rᵀ, Rᵀ),
-R = R_world_left; then ∂e_p/∂q = J_rel,v and ∂e_R/∂q = Jlog₃(R_err)ᵀ J_rel,ω (as in ``wbc.tasks.frame``).
-The columns of the shared torso joints vanish identically (method.md 1).
+Jacobian: the relative Jacobian J_rel (6, nv) of method.md 1, [ṗ_LR^L; ω_LR^L] = J_rel q̇, in the
+Jamisola–Roberts form J_rel = Ω(J_R − Ψ(r)J_L) of ``wbc.analysis.relative.relative_jacobian``; then
+∂e_p/∂q = J_rel,v and ∂e_R/∂q = Jlog₃(R_err)ᵀ J_rel,ω (as in ``wbc.tasks.frame``). The columns of the shared
+torso joints vanish identically (method.md 1).
 
 Feed-forward (``wbc.tasks.base``): a moving target has the relative twist ν* = [v*; ω*] in left-hand axes
 (ṗ_left_target = v*, Ṙ_left_target = [ω*]× R_left_target, the convention of J_rel), and ṙ = [v*; Jlog₃(R_err) ω*]
@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from wbc.analysis.relative import relative_jacobian
 from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit
@@ -67,9 +68,6 @@ class RelativeFrameTask(Task):
         self.R_left_target: np.ndarray | None = None
         self.twist_left_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, root axes; None: at rest
         self._objective = PoseObjective(self._rows)
-        self._poses_data: pin.Data | None = None  # the kinematics data, root and frame whose placements ``_poses`` view
-        self._poses_root: str | None = None
-        self._poses_frame: str | None = None
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
                    velocity: np.ndarray | None = None) -> None:
@@ -97,40 +95,22 @@ class RelativeFrameTask(Task):
             raise InputError(f"{self.name}.target.rotation: not set, required in mode {self.mode!r}")
         return self.R_left_target if self.R_left_target is not None else np.eye(3)
 
-    def __getstate__(self) -> dict[str, object]:
-        # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
-        state = dict(self.__dict__, _poses_data=None)
-        state.pop("_views", None)
-        return state
-
-    def _poses(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(R_world_left, p_world_left, R_world_right, p_world_right) as views of ``robot.placement``, taken once
-        per robot data and frames: the placements are elements of ``robot.data``, so the views follow every update."""
-        data, root, frame = robot.data, self.root, self.frame
-        if data is not self._poses_data or root is not self._poses_root or frame is not self._poses_frame:
-            T_left, T_right = robot.placement(root), robot.placement(frame)
-            self._views = (T_left.rotation, T_left.translation, T_right.rotation, T_right.translation)
-            self._poses_data, self._poses_root, self._poses_frame = data, root, frame
-        return self._views
+    def _relative(self, robot: RobotModel) -> tuple[pin.SE3, np.ndarray]:
+        """(T_left_right, J_rel (6, nv) in root axes) at the last ``robot.update``."""
+        T_left, T_right = robot.placement(self.root), robot.placement(self.frame)
+        J_rel = relative_jacobian(T_left.rotation, T_left.translation, T_right.translation,
+                                  robot.jacobian(self.root), robot.jacobian(self.frame))
+        return T_left.actInv(T_right), J_rel
 
     def relative_jacobian(self, robot: RobotModel) -> np.ndarray:
         """J_rel (6, nv) in root axes (method.md 1)."""
-        R_world_left, p_world_left, _, p_world_right = self._poses(robot)
-        J_left = robot.jacobian(self.root)
-        J_right = robot.jacobian(self.frame)
-        r_world = p_world_right - p_world_left
-        J_rel = np.empty_like(J_right)
-        # ṗ_LR^L = Rᵀ(v_R − v_L + r × ω_L): the cross product with ω_L is the Ψ(r) shift of method.md 1
-        J_rel[:3] = R_world_left.T @ (J_right[:3] - J_left[:3] + pin.skew(r_world) @ J_left[3:])
-        J_rel[3:] = R_world_left.T @ (J_right[3:] - J_left[3:])
-        return J_rel
+        return self._relative(robot)[1]
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         R_left_target = self._check_target()
-        T_left_right = robot.placement(self.root).actInv(robot.placement(self.frame))
-        return pose_error_and_jacobian(T_left_right.rotation, T_left_right.translation,
-                                       self.relative_jacobian(robot), R_left_target, self.p_left_target,
-                                       self._rows)
+        T_left_right, J_rel = self._relative(robot)
+        return pose_error_and_jacobian(T_left_right.rotation, T_left_right.translation, J_rel, R_left_target,
+                                       self.p_left_target, self._rows)
 
     def saturated_error(self, e: np.ndarray) -> np.ndarray:
         return saturated_pose_error(e, self._rows, self.max_position_error)
@@ -141,24 +121,17 @@ class RelativeFrameTask(Task):
         R_left_target = self._check_target()
         J_log = None
         if self._rows.stop == 6:
-            R_world_left, _, R_world_right, _ = self._poses(robot)
-            J_log = pin.Jlog3(R_world_left.T @ R_world_right @ R_left_target.T)
+            R_left_right = robot.placement(self.root).actInv(robot.placement(self.frame)).rotation
+            J_log = pin.Jlog3(R_left_right @ R_left_target.T)
         return pose_target_rate(J_log, self.twist_left_target, self._rows)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         R_left_target = self.R_left_target
         if R_left_target is None or self.p_left_target is None:  # not set, or a position target without rotation
             R_left_target = self._check_target()
-        R_world_left, p_world_left, R_world_right, p_world_right = self._poses(robot)
-        R_left_world = R_world_left.T
-        R_left_right = np.dot(R_left_world, R_world_right)
-        r_world = p_world_right - p_world_left
-        J_left = robot.jacobian(self.root)
-        # J_rel = Ω(J_R − Ψ(r)J_L): the difference in world axes here, Ω = blkdiag(Rᵀ, Rᵀ) inside the row transform
-        D = robot.jacobian(self.frame) - J_left
-        D[:3] += np.dot(pin.skew(r_world), J_left[3:])
-        return self._objective(self, R_left_right, np.dot(R_left_world, r_world), D, R_left_target,
-                               self.p_left_target, rotation=R_left_world, twist=self.twist_left_target)
+        T_left_right, J_rel = self._relative(robot)
+        return self._objective(self, T_left_right.rotation, T_left_right.translation, J_rel, R_left_target,
+                               self.p_left_target, twist=self.twist_left_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
