@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from wbc.analysis.hessian import ChainHessian
-from wbc.analysis.similarity import alignment_error, elongation_share, major_axis
+from wbc.analysis.similarity import alignment_terms, major_axis
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 
@@ -66,17 +66,17 @@ class HandEvaluation:
         return self._problem.hessian(self.J)[:, :3]
 
     @cached_property
-    def _alignment(self) -> tuple[float, np.ndarray]:
-        return alignment_error(self.J_v, self._H_v, self._theta(), SEARCH_GAP_FLOOR)
-
-    @cached_property
-    def _elongation(self) -> tuple[float, np.ndarray]:
-        return elongation_share(self.J_v, self._H_v, self._theta())
+    def _alignment(self) -> tuple[float, float, np.ndarray]:
+        """(e, ρ, [∂e/∂x; ∂ρ/∂x] (2, m)), one kernel call for both."""
+        theta, H_v = self._theta(), self._H_v
+        grad = np.empty((2, H_v.shape[0]))
+        e, rho, _ = alignment_terms(self.J_v, H_v, theta, SEARCH_GAP_FLOOR, grad)
+        return e, rho, grad
 
     e = property(lambda self: self._alignment[0])
-    de = property(lambda self: self._alignment[1])
-    rho = property(lambda self: self._elongation[0])
-    drho = property(lambda self: self._elongation[1])
+    de = property(lambda self: self._alignment[2][0])
+    rho = property(lambda self: self._alignment[1])
+    drho = property(lambda self: self._alignment[2][1])
 
     @property
     def S(self) -> float:

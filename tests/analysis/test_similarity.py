@@ -119,6 +119,7 @@ def test_repeated_eigenvalues_give_finite_bounded_derivative():
     # a zero Jacobian: everything defined and zero
     _, dv1 = major_axis_derivative(np.zeros((3, 5)), H_v)
     assert np.all(dv1 == 0.0) and elongation_share(np.zeros((3, 5)), H_v, [1, 0, 0]) == (0.0, pytest.approx(0.0))
+    assert alignment_error(np.zeros((3, 5)), H_v, [1, 0, 0]) == (1.0, pytest.approx(np.zeros(5)))  # no axis: e = 1
 
 
 def test_anisotropy_and_sign_convention():
@@ -126,3 +127,65 @@ def test_anisotropy_and_sign_convention():
     axis = major_axis(J_v, [-1.0, 0.1, 0.0])
     np.testing.assert_allclose(axis.direction, [-1.0, 0.0, 0.0], atol=1e-12)
     assert axis.anisotropy == pytest.approx(1 / 9) and not axis.tie
+
+
+def _old_numpy_terms(J_v, H_v, theta, gap_floor):
+    """The former NumPy copy of method.md 8 (the reference the kernels must match): (v₁ signed by θ, ∂v₁/∂q, e,
+    ∂e/∂q, ρ, ∂ρ/∂q)."""
+    theta = theta / np.linalg.norm(theta)
+    lam, vec = np.linalg.eigh(J_v @ J_v.T)
+    lam, vec = np.clip(lam[::-1], 0.0, None), vec[:, ::-1].copy()
+    if vec[:, 0] @ theta < 0:
+        vec[:, 0] = -vec[:, 0]
+    v1 = vec[:, 0]
+    HJ = np.einsum("kin,jn->kij", H_v, J_v)
+    dA = HJ + HJ.transpose(0, 2, 1)
+    if lam[0] <= 0.0:
+        dv1 = np.zeros((3, J_v.shape[1]))
+    else:
+        gaps = np.maximum(lam[0] - lam[1:], gap_floor * lam[0])
+        dv1 = vec[:, 1:] @ (np.einsum("ia,kij,j->ka", vec[:, 1:], dA, v1) / gaps).T
+    c = float(theta @ v1)
+    A = J_v @ J_v.T
+    trace, num = float(np.trace(A)), float(theta @ A @ theta)
+    d_num, d_trace = np.einsum("i,kij,j->k", theta, dA, theta), np.trace(dA, axis1=1, axis2=2)
+    return v1, dv1, 1.0 - c * c, -2.0 * c * (theta @ dv1), num / trace, (d_num * trace - num * d_trace) / trace**2
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["random", "rank1", "round", "disc"]),
+       st.sampled_from([1e-3, 0.02, 0.2]))
+def test_the_kernels_are_their_python_code_and_the_old_numpy_copy(seed, kind, gap_floor):
+    """``major_axis_jacobian`` and ``alignment_terms`` compiled equal their Python code bit for bit, and the former
+    NumPy formulas within 1e-12 (relative to max(|x|, 1); times λ₁/(10³ gap), at most 10³, at a relative gap
+    below 10⁻³), on general, rank-1, round and disc-shaped ellipsoids."""
+    from wbc.analysis.similarity import alignment_terms, major_axis_jacobian
+
+    rng = np.random.default_rng(seed)
+    n, m = rng.integers(3, 12), rng.integers(3, 9)
+    J_v = rng.normal(size=(3, m)) * 10.0 ** rng.uniform(-2, 1)
+    if kind == "rank1":
+        J_v = np.outer(rng.normal(size=3), rng.normal(size=m))
+    elif kind == "round":
+        J_v = np.hstack([np.eye(3), np.zeros((3, m - 3))]) * rng.uniform(0.1, 2.0)
+    elif kind == "disc":
+        J_v = np.hstack([np.diag([1.0, 1.0 + 1e-4, 0.1]), rng.normal(size=(3, m - 3)) * 1e-3])
+    H_v = rng.normal(size=(n, 3, m))
+    theta = rng.normal(size=3)
+    theta /= np.linalg.norm(theta)
+    grad, grad_py = np.empty((2, n)), np.empty((2, n))
+    e, rho, c = alignment_terms(J_v, H_v, theta, gap_floor, grad)
+    assert (e, rho, c) == alignment_terms.py_func(J_v, H_v, theta, gap_floor, grad_py)
+    np.testing.assert_array_equal(grad, grad_py)
+    dv1, dv1_py = np.empty((3, n)), np.empty((3, n))
+    lam, vec = major_axis_jacobian(J_v, H_v, gap_floor, dv1)
+    lam_py, vec_py = major_axis_jacobian.py_func(J_v, H_v, gap_floor, dv1_py)
+    for ours, python in ((lam, lam_py), (vec, vec_py), (dv1, dv1_py)):
+        np.testing.assert_array_equal(ours, python)
+    v1, dv1 = major_axis_derivative(J_v, H_v, theta, gap_floor)
+    old = _old_numpy_terms(J_v, H_v, theta, gap_floor)
+    # near a tie v₁ is only defined to ~eps·λ₁/(λ₁ − λ₂) by A's last bits (a loop here, BLAS there)
+    conditioning = min(max(1.0, 1e-3 * lam[0] / max(lam[0] - lam[1], 1e-300)), 1e3)
+    for i, ours in enumerate((v1, dv1, e, grad[0], rho, grad[1])):
+        np.testing.assert_allclose(ours, old[i], rtol=0, atol=1e-12 * conditioning * max(np.abs(old[i]).max(), 1.0))
+    assert c == pytest.approx(abs(theta @ v1), abs=1e-15)
