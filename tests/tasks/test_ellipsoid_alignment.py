@@ -1,5 +1,5 @@
-"""EllipsoidAlignmentTask: Jacobian vs finite differences (plain and penalised), vs wbc.analysis, the ρ row,
-preview blending, inputs, closed loop; the closed-form 3×3 eigenpairs."""
+"""EllipsoidAlignmentTask: Jacobian vs finite differences (plain and penalised), vs wbc.analysis and the former
+NumPy formulas, the ρ row, preview blending, inputs, closed loop."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from wbc.analysis.hessian import kinematic_hessian
 from wbc.analysis.similarity import alignment_error, elongation_share
 from wbc.errors import InputError
 from wbc.robot import Chain
-from wbc.tasks.ellipsoid_alignment import _TIE, EllipsoidAlignmentTask, _eigh3, _null_vector
+from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 
 
 def _gap_ok(robot, task, q, weights) -> bool:
@@ -111,34 +111,51 @@ def test_bad_inputs_name_the_field(robot):
         EllipsoidAlignmentTask(robot, side="middle")
 
 
-def test_closed_form_eigenpairs_match_lapack_and_defer_near_ties():
-    """``_eigh3`` gives LAPACK's eigenpairs (λ descending, v₂ = v₃ × v₁) or None where the relative gap is below
-    ``_TIE`` (rank-1 and round matrices included)."""
-    rng = np.random.default_rng(70)
-    deferred = 0
-    for k in range(600):
-        X = rng.standard_normal((3, 1 + k % 4)) * 10.0 ** rng.uniform(-4, 2)
-        A = X @ X.T
-        lam, vec = np.linalg.eigh(A)
-        eig = _eigh3(A.tolist())
-        if eig is None:
-            deferred += 1
-            assert min(lam[2] - lam[1], lam[1] - lam[0]) < 1.01 * _TIE * lam[2]
-            continue
-        np.testing.assert_allclose(eig[:3], lam[::-1], rtol=0, atol=1e-12 * lam[2])
-        V = np.array(eig[3:]).reshape(3, 3).T  # columns v₁, v₂, v₃
-        np.testing.assert_allclose(V.T @ V, np.eye(3), atol=1e-9)
-        np.testing.assert_allclose(np.abs(V.T @ vec[:, ::-1]), np.eye(3), atol=1e-8)
-        np.testing.assert_allclose(V[:, 1], np.cross(V[:, 2], V[:, 0]), atol=1e-12)
-    assert 150 <= deferred < 300  # every rank-1 draw (a double zero eigenvalue) and a few near ties
-    for A in (np.zeros((3, 3)), 2.0 * np.eye(3), np.diag([1.0, 1.0, 0.5])):
-        assert _eigh3(A.tolist()) is None
+def _old_objective(robot, task):
+    """The task's (A, r, μ) by the former NumPy formulas of method.md 8 (the reference the kernel must match): the
+    full kinematic Hessian over the hand's path, the chain's columns scaled by W^{-1/2}, eigh on A."""
+    J = robot.jacobian(task.frame)
+    p, cols = task.path_indices, task.chain_indices
+    scale = np.ones(cols.size) if task._scale is None else task._scale
+    J_v = J[:3, cols] * scale
+    H_v = kinematic_hessian(J[:, p])[:, :3, np.searchsorted(p, cols)] * scale
+    theta = task.direction
+    lam, vec = np.linalg.eigh(J_v @ J_v.T)
+    lam, vec = lam[::-1], vec[:, ::-1]
+    HJ = np.einsum("kin,jn->kij", H_v, J_v)
+    dA = HJ + HJ.transpose(0, 2, 1)
+    gaps = np.maximum(lam[0] - lam[1:], task.gap_floor * lam[0])
+    dv1 = vec[:, 1:] @ (np.einsum("ia,kij,j->ka", vec[:, 1:], dA, vec[:, 0]) / gaps).T
+    c = theta @ vec[:, 0]
+    A = J_v @ J_v.T
+    trace, num = np.trace(A), theta @ A @ theta
+    d_rho = (np.einsum("i,kij,j->k", theta, dA, theta) * trace - num * np.trace(dA, axis1=1, axis2=2)) / trace**2
+    rho = num / trace
+    active = task.hold_elongation or rho < task.rho_target
+    sw = task.row_sqrt_weights(2)
+    rows = np.zeros((2, robot.nv))
+    rows[0, p], rows[1, p] = sw[0] * -2.0 * c * (theta @ dv1), sw[1] * d_rho * active
+    e = sw * np.array([1.0 - c * c, min(rho - task.rho_target, 0.0)])
+    return rows, task.gain * e, task.lm_damping * float(e @ e)
 
 
-def test_null_vector_takes_the_first_longest_cross_product_of_rows():
-    assert _null_vector(0.0, 0.0, 0.0, 0.0, 0.0, 0.0) is None
-    assert _null_vector(1.0, 1.0, 0.0, 1.0, 0.0, 0.0) is None  # rank 1: every cross product vanishes
-    assert _null_vector(1.0, 0.0, 0.0, 1.0, 0.0, 0.0) == (0.0, 0.0, 1.0)
-    # rows (1, 0, 1), (0, 1, 0), (1, 0, 1): r₀ × r₁ = (−1, 0, 1) and r₁ × r₂ = (1, 0, −1) tie; the first is taken
-    np.testing.assert_allclose(_null_vector(1.0, 0.0, 1.0, 1.0, 0.0, 1.0), np.array([-1.0, 0.0, 1.0]) / np.sqrt(2.0),
-                               rtol=0, atol=1e-16)
+def test_objective_matches_the_former_numpy_formulas(robot):
+    """(A, r, μ) of ``compute_qp_objective`` within 1e-12 (relative to max(|x|, 1)) of the former formulas, on random
+    configurations, directions (with previews), joint weights, chains, sides, gap floors and ρ rows held or not."""
+    rng = np.random.default_rng(54)
+    for case in range(60):
+        task = EllipsoidAlignmentTask(robot, ("left", "right")[case % 2],
+                                      chain=(Chain.HIP_ARM, Chain.ARM, Chain.BASE_HIP_ARM)[case % 3],
+                                      axis_weight=rng.uniform(0.1, 3.0), elongation_weight=rng.uniform(0.1, 3.0),
+                                      rho_target=rng.uniform(0.3, 1.0), gap_floor=rng.choice([1e-3, 0.02, 0.2]),
+                                      hold_elongation=case % 4 < 2, gain=rng.uniform(0.1, 1.0),
+                                      lm_damping=rng.choice([0.0, 0.05]))
+        robot.update(random_q(robot, rng))
+        task.set_direction(rng.standard_normal(3), [rng.standard_normal(3) for _ in range(case % 3)])
+        task.set_joint_weights(rng.uniform(1.0, 5.0, robot.nv) if case % 5 else None)
+        term = task.compute_qp_objective(robot)
+        A, r, mu = _old_objective(robot, task)
+        np.testing.assert_allclose(term.A, A, rtol=0, atol=1e-12 * max(np.abs(A).max(), 1.0))
+        np.testing.assert_allclose(term.r, r, rtol=0, atol=1e-12)
+        assert term.mu == pytest.approx(mu, rel=1e-12, abs=1e-15)
+
