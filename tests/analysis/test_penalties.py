@@ -221,8 +221,9 @@ def _old_constraint_metric(q, lo, hi, last, observed):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.booleans())
 def test_the_chan_dubey_kernel_is_its_python_code_and_the_old_constraint_copy(seed, observed):
-    """The compiled kernel equals its own Python code bit for bit, and the constraint's former NumPy copy within
-    1e-12, on joints anywhere in (and beyond) their ranges, at rest, resting by round-off, moving either way."""
+    """The compiled kernel equals its own Python code to the last bits, and the constraint's former NumPy copy
+    within 1e-12, on joints anywhere in (and beyond) their ranges, at rest, resting by round-off, moving either
+    way."""
     from wbc.analysis.penalties import chan_dubey_weights
 
     rng = np.random.default_rng(seed)
@@ -233,10 +234,12 @@ def test_the_chan_dubey_kernel_is_its_python_code_and_the_old_constraint_copy(se
     q[:2] = lo[:2] + rng.uniform(0, 1e-9, 2)  # at a limit
     last = rng.choice([-1.0, 1.0], n) * rng.choice([0.0, 1e-20, 1e-3], n)
     compiled = chan_dubey_weights(q, lo, hi, last, observed, np.empty(n))
-    np.testing.assert_array_equal(compiled, chan_dubey_weights.py_func(q, lo, hi, last, observed, np.empty(n)))
+    # LLVM may contract a*b + c into one fused multiply-add: the compiled code agrees to the last few bits
+    np.testing.assert_allclose(compiled, chan_dubey_weights.py_func(q, lo, hi, last, observed, np.empty(n)),
+                               rtol=1e-14, atol=0)
     np.testing.assert_allclose(compiled, _old_constraint_metric(q, lo, hi, last, observed), rtol=1e-12)
     velocity = last if observed else None
-    np.testing.assert_array_equal(compiled, motion_joint_limit_weights(q, velocity, lo, hi))
+    np.testing.assert_allclose(compiled, motion_joint_limit_weights(q, velocity, lo, hi), rtol=1e-14, atol=0)
 
 
 def _old_obstacle_metric(d, jac, rho, alpha, beta, d_min, last):
@@ -252,7 +255,7 @@ def _old_obstacle_metric(d, jac, rho, alpha, beta, d_min, last):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([1.0, 2.0]))
 def test_the_obstacle_kernels_are_their_python_code_and_the_old_constraint_copy(seed, observed, beta):
-    """``obstacle_gradient`` and ``motion_weights_from_gradient`` compiled equal their Python code bit for bit,
+    """``obstacle_gradient`` and ``motion_weights_from_gradient`` compiled equal their Python code to the last bits,
     and the constraint's former NumPy copy within 1e-12 relative, for pairs near, touching, far and beyond the
     cutoff (inf), and joints at rest, resting by round-off or moving either way."""
     from wbc.analysis.penalties import motion_weights_from_gradient, obstacle_gradient
@@ -264,8 +267,10 @@ def test_the_obstacle_kernels_are_their_python_code_and_the_old_constraint_copy(
     last = rng.choice([-1.0, 1.0], n) * rng.choice([0.0, 1e-20, 1e-3], n) if observed else None
     rho, alpha, d_min = rng.uniform(0.5, 2.0), rng.uniform(5.0, 60.0), rng.choice([0.0, 0.01])
     grad = obstacle_gradient(d, jac, rho, alpha, beta, d_min, np.empty(n))
-    np.testing.assert_array_equal(grad, obstacle_gradient.py_func(d, jac, rho, alpha, beta, d_min, np.empty(n)))
+    python = obstacle_gradient.py_func(d, jac, rho, alpha, beta, d_min, np.empty(n))
+    np.testing.assert_allclose(grad, python, rtol=0, atol=1e-13 * max(np.abs(python).max(), 1.0))  # FMA bits
     step = last if observed else np.zeros(n)
     weights = motion_weights_from_gradient(grad, step, observed, np.empty(n))
-    np.testing.assert_array_equal(weights, motion_weights_from_gradient.py_func(grad, step, observed, np.empty(n)))
+    np.testing.assert_allclose(weights, motion_weights_from_gradient.py_func(grad, step, observed, np.empty(n)),
+                               rtol=1e-14, atol=0)
     np.testing.assert_allclose(weights, _old_obstacle_metric(d, jac, rho, alpha, beta, d_min, last), rtol=1e-12)

@@ -175,17 +175,25 @@ def test_the_kernels_are_their_python_code_and_the_old_numpy_copy(seed, kind, ga
     theta /= np.linalg.norm(theta)
     grad, grad_py = np.empty((2, n)), np.empty((2, n))
     e, rho, c = alignment_terms(J_v, H_v, theta, gap_floor, grad)
-    assert (e, rho, c) == alignment_terms.py_func(J_v, H_v, theta, gap_floor, grad_py)
-    np.testing.assert_array_equal(grad, grad_py)
     dv1, dv1_py = np.empty((3, n)), np.empty((3, n))
     lam, vec = major_axis_jacobian(J_v, H_v, gap_floor, dv1)
+    # near a tie v₁ is only defined to ~eps·λ₁/(λ₁ − λ₂) by A's last bits (a loop here, BLAS there; and the
+    # compiled loop may fuse multiply-adds that its Python code rounds twice)
+    conditioning = min(max(1.0, 1e-3 * lam[0] / max(lam[0] - lam[1], 1e-300)), 1e3)
+
+    def close(ours, python):
+        python = np.asarray(python, dtype=float)
+        np.testing.assert_allclose(ours, python, rtol=0, atol=1e-12 * conditioning * max(np.abs(python).max(), 1.0))
+
+    for ours, python in zip((e, rho, c), alignment_terms.py_func(J_v, H_v, theta, gap_floor, grad_py), strict=True):
+        close(ours, python)
+    close(grad, grad_py)
     lam_py, vec_py = major_axis_jacobian.py_func(J_v, H_v, gap_floor, dv1_py)
-    for ours, python in ((lam, lam_py), (vec, vec_py), (dv1, dv1_py)):
-        np.testing.assert_array_equal(ours, python)
+    close(lam, lam_py)
+    close(np.abs(vec[:, 0] @ vec_py[:, 0]), 1.0)  # eigenvectors up to sign
+    close(dv1 * np.sign(vec[:, 0] @ vec_py[:, 0]), dv1_py)
     v1, dv1 = major_axis_derivative(J_v, H_v, theta, gap_floor)
     old = _old_numpy_terms(J_v, H_v, theta, gap_floor)
-    # near a tie v₁ is only defined to ~eps·λ₁/(λ₁ − λ₂) by A's last bits (a loop here, BLAS there)
-    conditioning = min(max(1.0, 1e-3 * lam[0] / max(lam[0] - lam[1], 1e-300)), 1e3)
     for i, ours in enumerate((v1, dv1, e, grad[0], rho, grad[1])):
         np.testing.assert_allclose(ours, old[i], rtol=0, atol=1e-12 * conditioning * max(np.abs(old[i]).max(), 1.0))
     assert c == pytest.approx(abs(theta @ v1), abs=1e-15)
