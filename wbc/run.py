@@ -318,16 +318,8 @@ class ScenarioController:
                            or np.linalg.norm(robot.position(robot.hand_frame(side)) - here[side]) < STILL_HAND}
             robot.update(q_now)
             for side in SIDES:
-                hand = FrameTask(robot, robot.hand_frame(side), position_weight=cfg.hand_weight,
-                                 orientation_weight=0.0, mode="position", gain=cfg.hand_gain,
-                                 name=f"FrameTask(approach {side})")
-                hand.set_target_from_configuration(robot)
-                self._holds[side] = hand
-                tasks.append(hand)
-            kept = [robot.joint_names[i] for i in self._joints if i not in set(moved.tolist())]
-            if kept:
-                tasks.append(PostureTask(robot, weight=cfg.posture_weight, target=q_now, joints=kept,
-                                         gain=cfg.posture_gain, name="PostureTask(others)"))
+                self._holds[side] = self._position_hold(side, "approach")
+            tasks += [*self._holds.values(), *self._light_posture(q_now, set(moved.tolist()))]
         else:
             self._holding = (self._holding - set(phase.release)) | set(phase.grasp)
             carrying = phase.relative or bool(self._holding)
@@ -342,22 +334,13 @@ class ScenarioController:
                 relative.set_target_from_configuration(robot)
                 tasks.append(relative)
             for side, target in phase.hands.items():
-                if not target.hold or (relative is not None and side == "right"):
-                    continue
-                hold = FrameTask(robot, robot.hand_frame(side), position_weight=cfg.hand_weight,
-                                 orientation_weight=0.0, mode="position", gain=cfg.hand_gain,
-                                 name=f"FrameTask(hold {side})")
-                hold.set_target_from_configuration(robot)
-                self._holds[side] = hold
-                tasks.append(hold)
-            # the light posture on the joints no path moves (as in wbc.tracking.PathTracker)
+                if target.hold and not (relative is not None and side == "right"):
+                    self._holds[side] = self._position_hold(side, "hold")
+                    tasks.append(self._holds[side])
             moved = set()
             for side in self._followers:
                 moved |= set(robot.chain_indices(side, Chain.HIP_ARM).tolist())
-            kept = [robot.joint_names[i] for i in self._joints if i not in moved]
-            if kept:
-                tasks.append(PostureTask(robot, weight=cfg.posture_weight, target=q_now, joints=kept,
-                                         gain=cfg.posture_gain, name="PostureTask(others)"))
+            tasks += self._light_posture(q_now, moved)
         if self._base.size:
             base_names = [robot.joint_names[i] for i in self._base]
             mode = phase.base.mode if phase is not None else "hold"
@@ -374,6 +357,23 @@ class ScenarioController:
             for side, name in phase.grasp:
                 self.sim.attach(name, side)
         self.controller.tasks = tasks
+
+    def _position_hold(self, side: str, label: str) -> FrameTask:
+        """A position task holding the ``side`` hand where it is (``robot.update`` done)."""
+        cfg, robot = self.config, self.robot
+        hold = FrameTask(robot, robot.hand_frame(side), position_weight=cfg.hand_weight, orientation_weight=0.0,
+                         mode="position", gain=cfg.hand_gain, name=f"FrameTask({label} {side})")
+        hold.set_target_from_configuration(robot)
+        return hold
+
+    def _light_posture(self, q_now: np.ndarray, moved: set[int]) -> list[PostureTask]:
+        """The light posture at q_now on the joints nothing else moves (as in ``wbc.tracking.PathTracker``)."""
+        cfg, robot = self.config, self.robot
+        kept = [robot.joint_names[i] for i in self._joints if i not in moved]
+        if not kept:
+            return []
+        return [PostureTask(robot, weight=cfg.posture_weight, target=q_now, joints=kept, gain=cfg.posture_gain,
+                            name="PostureTask(others)")]
 
     def _targets(self, k: int, tau: float, q: np.ndarray) -> None:
         stage = self.stages[k]
