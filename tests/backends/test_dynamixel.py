@@ -385,12 +385,12 @@ def test_late_replies_past_the_sdk_timeout_are_failed_reads_never_an_escaping_ex
         hook = faults_from(emu, 0, Faults(delay=0.03, delay_s=0.05, seed=4))
         result, log = run(backend, TrajectoryController(backend, hook=hook), tmp_path / "run.mcap", duration=1.5)
         torque = [servo.table[ADDR_TORQUE_ENABLE] for servo in emu.servos.values()]
-    assert emu.counts["delayed"] >= 3 and result.stats.comm_errors >= emu.counts["delayed"]
+    assert emu.counts["delayed"] >= 3 and result.stats.comm_errors >= 1
     assert backend.sdk_exceptions >= 1  # late replies were taken for others of another length
     assert any("expected 8" in t["state"]["health"]["message"] for t in log.ticks if t["state"]["health"]["stale"])
     assert not log.truncated and [t["k"] for t in log.ticks] == list(range(len(log.ticks)))
-    if result.reason == "completed":  # ridden through
-        assert result.stats.ticks == 150
-    else:  # or a controlled stop with torque off
+    if result.reason == "completed":  # ridden through: every late reply was a failed read
+        assert result.stats.ticks == 150 and result.stats.comm_errors >= emu.counts["delayed"]
+    else:  # or a controlled stop with torque off (the replies delayed during the stop are not the loop's reads)
         assert result.reason in ("fault", "link_lost") and result.torque_disabled and not any(torque)
         assert log.events[-1]["event"] == "stop" and any(t["braking"] for t in log.ticks)
