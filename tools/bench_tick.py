@@ -22,7 +22,8 @@ update), timed inside the same ticks, with their ratio to mink's tick. Timing on
 ``--breakdown``: instead, the median wall-clock time of each stage of our tick (cup-pick, or mink-equivalent
 with ``--problem mink``) per solver (kinematics
 update, each task's objective, each constraint hook, the rest of the QP assembly, the backend solve, the
-violation check, Ruckig, the rest of the command, the rest of the tick), timed with ``perf_counter`` wrappers
+violation check, Ruckig, the obstacle stop guard the smoother calls, the rest of the command, the rest of the
+tick), timed with ``perf_counter`` wrappers
 around the stages' methods; the wrappers add ~0.2 us per timed call, so the stages sum to a bit more than the
 unwrapped tick.
 """
@@ -97,6 +98,7 @@ class Stages:
         self.wrap(ctl.qp._backend, "solve", "backend solve")
         self.wrap(ctl.qp, "_row_violation", "violation check")
         self.wrap(ctl.smoother, "follow", "Ruckig")
+        self.wrap(ctl, "_stop_guard", "obstacle stop guard")  # called inside follow: its own row
         self.wrap(ctl, "_command", "command")
 
     def end_tick(self, total: float) -> None:
@@ -108,6 +110,7 @@ class Stages:
         t["QP assembly (rest)"] = t.pop("QP build") - hooks
         t["QP solve (rest)"] = t.pop("QP solve") - t["backend solve"] - t["violation check"]
         t["command (rest)"] = t["command"] - t["Ruckig"] - observe
+        t["Ruckig"] -= t.get("obstacle stop guard", 0.0)
         t["tick (rest)"] = total - t["update"] - t["command"] - hooks - t["QP assembly (rest)"] - t[
             "backend solve"] - t["violation check"] - t["QP solve (rest)"]
         del t["command"]
@@ -115,8 +118,10 @@ class Stages:
         self.ticks.append(t)
 
     def record(self) -> None:
-        """End a tick, keeping the stage times as they are."""
-        self.ticks.append(dict(self.tick))
+        """End a tick, keeping the stage times as they are (the stop guard's out of Ruckig's)."""
+        t = dict(self.tick)
+        t["Ruckig"] = t.get("Ruckig", 0.0) - t.get("obstacle stop guard", 0.0)
+        self.ticks.append(t)
         self.tick.clear()
 
     def medians(self, warm: int) -> dict[str, float]:
@@ -166,6 +171,7 @@ class Ours:
             floor.wrap(robot, "update_checked", "kinematics")
             floor.wrap(self.ctl.qp._backend, "solve", "QP backend")
             floor.wrap(self.ctl.smoother, "follow", "Ruckig")
+            floor.wrap(self.ctl, "_stop_guard", "obstacle stop guard")
         self.robot, self.scene, self.left, self.right = robot, scene, left, right
         self.dt, self.push, self.stages, self.floor = dt, push, stages, floor
         self.hands = [i for i, (a, b) in enumerate(scene.pairs) if b == "table" and a in ("left_hand", "right_hand")]
@@ -306,7 +312,8 @@ def main() -> None:
         total = parts["kinematics"] + parts["QP backend"] + parts["Ruckig"]
         print(f"  floor of ours on mink-equivalent: kinematics {parts['kinematics']:.1f} + {solver} "
               f"{parts['QP backend']:.1f} + Ruckig {parts['Ruckig']:.1f} = {total:.1f} us = "
-              f"{total / t_mink[0]:.2f} x mink's median")
+              f"{total / t_mink[0]:.2f} x mink's median; besides, the obstacle stop guard "
+              f"{parts.get('obstacle stop guard', 0.0):.1f} us")
     robot, _, table_only = robot_and_scenes()
     push = [Ours(robot, table_only, "daqp", args.dt, "mink", push=0.3),
             Theirs(robot, table_only, "daqp", args.dt, push=0.3)]
