@@ -51,13 +51,19 @@ class Chain(str, Enum):
         return {Chain.ARM: (arm,), Chain.HIP_ARM: ("hip", arm), Chain.BASE_HIP_ARM: ("base", "hip", arm)}[self]
 
 
-def robots_directory() -> Path:
-    """The folder holding the robot descriptions: a wheel's bundled copy, else the source tree's ``robots/``."""
+def data_directory(name: str) -> Path:
+    """The package's data folder ``name`` ('robots', 'scenarios'): a wheel's bundled copy ``wbc/_name``, else
+    the source tree's ``name/``."""
     here = Path(__file__).resolve().parent
-    for candidate in (here / "_robots", here.parent / "robots"):
+    for candidate in (here / f"_{name}", here.parent / name):
         if candidate.is_dir():
             return candidate
-    raise ConfigError(f"no robots folder found next to {here}")
+    raise ConfigError(f"no {name} folder found next to {here}")
+
+
+def robots_directory() -> Path:
+    """The folder holding the robot descriptions (``data_directory``)."""
+    return data_directory("robots")
 
 
 @dataclass(frozen=True)

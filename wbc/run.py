@@ -70,15 +70,14 @@ METRIC_KEYS = ("scenario", "mode", "backend", "ticks", "duration_s", "s_index_mi
 
 @dataclass
 class Stage:
-    """A scenario phase as run, or an approach before one. ``start`` s since the run's start; ``q_start``
-    (nq,) the configuration predicted there; an approach's ``goal`` (nq,) for its ``joints`` (indices; the
+    """A scenario phase as run, or an approach before one. ``start`` s since the run's start; an approach's
+    ``goal`` (nq,) for its ``joints`` (indices; the
     move itself is planned from the measured configuration when the stage begins); ``plans`` side -> ``Plan``;
     ``ceiling`` side -> (t (K,) s in stage time, S* (K,))."""
 
     name: str
     start: float
     duration: float
-    q_start: np.ndarray
     phase: Phase | None = None
     goal: np.ndarray | None = None
     joints: np.ndarray | None = None
@@ -116,7 +115,7 @@ def _approach(name: str, start: float, q_from: np.ndarray, q_to: np.ndarray, joi
     if np.abs(q_to[joints] - q_from[joints]).max() <= APPROACH_TOLERANCE:
         return None
     move = joint_move(robot, joints, q_from, q_to)
-    return Stage(f"approach:{name}", start, move.duration + APPROACH_SETTLE, q_from.copy(), goal=q_to.copy(),
+    return Stage(f"approach:{name}", start, move.duration + APPROACH_SETTLE, goal=q_to.copy(),
                  joints=joints)
 
 
@@ -227,7 +226,7 @@ def prepare(scenario: Scenario, robot: RobotModel, scene: Scene | None, q_measur
             if approach is not None:
                 stages.append(approach)
                 t = approach.end
-        stages.append(Stage(phase.name, t, phase.duration, q_phase, phase, plans=plans, ceiling=ceiling))
+        stages.append(Stage(phase.name, t, phase.duration, phase, plans=plans, ceiling=ceiling))
         t += phase.duration
         q = q_phase.copy()
         for plan in plans.values():
@@ -512,10 +511,6 @@ def compute_metrics(record: RunRecord, stages: list[Stage], scenario: Scenario, 
     """``metrics.json`` (``METRIC_KEYS``, plus per-hand entries and the cup scenario's lift numbers). S and
     tracking are over the path stages only (approaches excluded); S of the lead hands."""
     in_path = np.array([stages[k].phase is not None and bool(stages[k].phase.paths) for k in record.phase], bool)
-    lead = np.zeros_like(in_path)
-    for side in SIDES:
-        lead_here = np.array([stages[k].phase is not None and stages[k].phase.lead == side for k in record.phase])
-        lead |= lead_here
     s_all, aniso_all, err_all, corner = [], [], [], []
     per_hand: dict[str, Any] = {}
     for side, hand in record.hands.items():

@@ -42,6 +42,7 @@ from wbc.obstacles import Obstacle, load_obstacles, parse_obstacle, parse_obstac
 from wbc.paths import PathSamples, detour, load_path, parse_path, polyline_path, spline_path
 from wbc.planner import PlannerConfig
 from wbc.record import SIDES
+from wbc.robot import data_directory
 from wbc.tracking import TrackingConfig
 
 MODES = ("plan", "reactive")
@@ -386,12 +387,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def scenarios_directory() -> Path:
-    """The folder of the shipped scenarios: a wheel's bundled copy, else the source tree's ``scenarios/``."""
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "_scenarios", here.parent / "scenarios"):
-        if candidate.is_dir():
-            return candidate
-    raise ConfigError(f"no scenarios folder found next to {here}")
+    """The folder of the shipped scenarios (``wbc.robot.data_directory``)."""
+    return data_directory("scenarios")
 
 
 def shipped_scenarios() -> dict[str, Path]:
