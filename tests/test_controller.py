@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import random_q
-from wbc.base_kinematics import base_speed_limits, lateral_row, wheel_speeds
 from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.differential_drive import base_speed_limits, lateral_row, wheel_speeds
 from wbc.errors import ConfigError
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel

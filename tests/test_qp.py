@@ -10,11 +10,11 @@ import pytest
 from tests.conftest import random_q
 from tests.tasks.helpers import every_task, set_targets
 from wbc.constraints import JointLimitConstraint
-from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, INF, QP, SOLVERS, make_backend, merge_bounds
 from wbc.tasks import FrameTask, PostureTask
-from wbc.tasks.base import Objective, Task
+from wbc.tasks.task import Objective, Task
 
 NV = 18
 

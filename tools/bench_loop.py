@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from wbc.backends import make_backend
-from wbc.backends.base import Backend
+from wbc.backends.backend import Backend
 from wbc.loop import LoopConfig, run_loop
 from wbc.state import Command, RobotState
 

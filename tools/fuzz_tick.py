@@ -55,15 +55,15 @@ if str(ROOT) not in sys.path:  # run as a script: the worktree's package, not an
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wbc.base_kinematics import lateral_row, wheel_speeds  # noqa: E402
 from wbc.controller import Controller, ControllerConfig, standard_constraints  # noqa: E402
+from wbc.differential_drive import lateral_row, wheel_speeds  # noqa: E402
 from wbc.errors import InputError  # noqa: E402
 from wbc.obstacles import SHAPES, Obstacle, Scene, default_self_pairs, load_obstacles  # noqa: E402
 from wbc.robot import RobotModel  # noqa: E402
 from wbc.state import RobotState  # noqa: E402
 from wbc.tasks import DampingTask, FrameTask, PostureTask  # noqa: E402
-from wbc.tasks.base_task import BaseTask  # noqa: E402
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask  # noqa: E402
+from wbc.tasks.mobile_base import BaseTask  # noqa: E402
 
 TABLE = ROOT / "scenarios" / "obstacles" / "table.toml"
 SOLVERS = ("daqp", "osqp", "proxqp")

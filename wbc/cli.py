@@ -16,8 +16,8 @@ import numpy as np
 
 from wbc.analysis.extended import OBSTACLE_MODES, conventional_and_proposed
 from wbc.analysis.penalties import PenaltyParameters
-from wbc.analyze import CHAINS, analyze_configuration, chain_jacobian
 from wbc.backends import BACKENDS
+from wbc.configuration_report import CHAINS, analyze_configuration, chain_jacobian
 from wbc.errors import InputError, WbcError
 from wbc.fields import dataclass_from_mapping, number, parse_json, read_toml, shown
 from wbc.obstacles import Scene, load_obstacles

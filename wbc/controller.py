@@ -45,19 +45,19 @@ import numpy as np
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
-from wbc.base_kinematics import base_speed_limits, wheel_speeds
-from wbc.constraints.base import Constraint
+from wbc.constraints.constraint import Constraint
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.constraints.obstacles import check_parameters as check_obstacle_parameters
 from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
+from wbc.differential_drive import base_speed_limits, wheel_speeds
 from wbc.errors import ConfigError, WbcError
 from wbc.fields import dataclass_from_mapping, integer, number, read_toml
 from wbc.qp import QP, RELAX_LEVELS, SOLVERS
 from wbc.robot import Chain, RobotModel
 from wbc.smoothing import Smoother
 from wbc.state import Command, RobotState
-from wbc.tasks.base import Task
+from wbc.tasks.task import Task
 
 
 class SolveError(WbcError, RuntimeError):

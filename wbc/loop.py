@@ -41,7 +41,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from wbc.backends.base import Backend
+from wbc.backends.backend import Backend
 from wbc.errors import InputError, LinkError
 from wbc.logs import TickLog
 from wbc.state import Command, RobotState

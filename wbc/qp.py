@@ -45,10 +45,10 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
-from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task
+from wbc.tasks.task import Objective, Task
 
 SOLVERS = ("daqp", "osqp", "proxqp")
 INF = 1e20  # what the solvers read as "unbounded"

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wbc.analysis.similarity import major_axis, similarity_index
-from wbc.backends.base import Backend
+from wbc.backends.backend import Backend
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import InputError
 from wbc.fields import integer, number

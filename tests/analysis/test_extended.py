@@ -19,7 +19,7 @@ from wbc.analysis.extended import (
     translational_extended_manipulability,
 )
 from wbc.analysis.penalties import PenaltyParameters, simox_obstacle_rows
-from wbc.analyze import chain_jacobian
+from wbc.configuration_report import chain_jacobian
 from wbc.errors import InputError
 from wbc.obstacles import Scene, load_obstacles
 

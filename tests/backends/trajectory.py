@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from wbc.backends.base import Backend
+from wbc.backends.backend import Backend
 from wbc.state import Command, RobotState
 
 # Per-joint amplitude pattern over the 15 revolute joints (hip, neck, right arm, left arm), rad.

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.base_kinematics import base_twist_from_world, wheel_speeds
 from wbc.constraints.nonholonomic import NonHolonomicBase
+from wbc.differential_drive import base_twist_from_world, wheel_speeds
 
 DT = 0.01
 

@@ -19,15 +19,15 @@ import pytest
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
-from wbc.base_kinematics import base_speed_limits, lateral_row
 from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.differential_drive import base_speed_limits, lateral_row
 from wbc.errors import InputError
 from wbc.obstacles import Scene, load_obstacles
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask
-from wbc.tasks.base_task import BaseTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
+from wbc.tasks.mobile_base import BaseTask
 
 DT = 0.01
 TABLE = Path(__file__).resolve().parents[2] / "scenarios" / "obstacles" / "table.toml"

@@ -10,7 +10,7 @@ from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask
-from wbc.tasks.base_task import BaseTask
+from wbc.tasks.mobile_base import BaseTask
 
 REACH = np.array([0.06, 0.03, 0.05])  # m
 

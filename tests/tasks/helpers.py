@@ -9,9 +9,9 @@ import numpy as np
 from tests.conftest import central_difference, random_q
 from wbc.robot import RobotModel
 from wbc.tasks import DampingTask, FrameTask, ManipulabilityTask, PostureTask, RelativeFrameTask
-from wbc.tasks.base import Objective, Task
-from wbc.tasks.base_task import BaseTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
+from wbc.tasks.mobile_base import BaseTask
+from wbc.tasks.task import Objective, Task
 
 
 def fd_jacobian_error(task: Task, robot: RobotModel, q: np.ndarray, h: float = 1e-6) -> float:
@@ -26,7 +26,7 @@ def fd_jacobian_error(task: Task, robot: RobotModel, q: np.ndarray, h: float = 1
 
 
 def generic_objective(task: Task, robot: RobotModel) -> Objective:
-    """The dense formula of ``wbc.tasks.base`` from the task's error and Jacobian, H = JᵀWJ + μI and
+    """The dense formula of ``wbc.tasks.task`` from the task's error and Jacobian, H = JᵀWJ + μI and
     c = gain·JᵀWe, e the error the QP uses (``Task.saturated_error``), to compare with a task's objective (whatever
     its form)."""
     e, J = task.compute_error_and_jacobian(robot)

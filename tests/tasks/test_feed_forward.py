@@ -1,4 +1,4 @@
-"""Feed-forward of a moving target (``wbc.tasks.base``, method.md 10): each task's rate ṙ = −∂e/∂t against
+"""Feed-forward of a moving target (``wbc.tasks.task``, method.md 10): each task's rate ṙ = −∂e/∂t against
 central differences of its error in time, its objective's rate against the hand-computed √W ṙ (W ṙ for the
 diagonal terms), the fast objectives against the base-class formula, and bad velocities naming the field."""
 

@@ -12,7 +12,7 @@ import pytest
 from tests.conftest import random_q
 from tests.tasks.helpers import every_task, generic_objective, set_targets
 from wbc.tasks import PostureTask, Task
-from wbc.tasks.base import Objective
+from wbc.tasks.task import Objective
 
 
 def test_factored_forms_give_their_H_and_c():

@@ -11,9 +11,9 @@ import pytest
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error, worst_mink_mismatch
 from wbc.errors import InputError
-from wbc.tasks.base import saturate
 from wbc.tasks.frame import pose_target_rate
 from wbc.tasks.relative_frame import RelativeFrameTask
+from wbc.tasks.task import saturate
 
 
 def _random_target(robot, rng) -> pin.SE3:

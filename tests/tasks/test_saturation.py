@@ -1,4 +1,4 @@
-"""Saturated task errors (wbc.tasks.base.saturate): any finite target, however far, gives the QP term of a
+"""Saturated task errors (wbc.tasks.task.saturate): any finite target, however far, gives the QP term of a
 target at the saturation radius in its direction; the reported error stays the true one."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.errors import InputError
 from wbc.state import RobotState
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
-from wbc.tasks.base import MAX_POSITION_ERROR, saturate
-from wbc.tasks.base_task import BaseTask
+from wbc.tasks.mobile_base import BaseTask
+from wbc.tasks.task import MAX_POSITION_ERROR, saturate
 
 
 @pytest.mark.parametrize("scale", [1e-3, 0.5, 1e3, 1e12, 1e300])

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from wbc.backends.base import BASE_JOINTS, Backend
+from wbc.backends.backend import BASE_JOINTS, Backend
 from wbc.errors import InputError
 
 BACKENDS = ("mujoco", "dynamixel")

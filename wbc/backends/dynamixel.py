@@ -5,7 +5,7 @@ group sync write of goal positions (116) of the joint servos and one of goal vel
 wheel servos; every ``error_poll_period`` ticks a group sync read of hardware error status (70). Joint
 servos run in position mode (operating mode 3), wheel servos in velocity mode (1).
 
-Units and order as in ``wbc.backends.base``; the servo mapping is in ``hardware.toml`` (``HardwareConfig``).
+Units and order as in ``wbc.backends.backend``; the servo mapping is in ``hardware.toml`` (``HardwareConfig``).
 Joint targets outside the hardware limits are clamped (and counted) before they are converted to ticks.
 
 Base pose: servos cannot measure it, so it is wheel odometry, integrated from the change of the two wheel
@@ -37,9 +37,9 @@ from typing import TypeVar
 import dynamixel_sdk as sdk
 import numpy as np
 
-from wbc.backends.base import Backend
+from wbc.backends.backend import Backend
 from wbc.backends.hardware import BUS_WATCHDOG_UNIT_MS, HardwareConfig, ServoMap, reply_timeout_ms
-from wbc.base_kinematics import twist_from_wheel_speeds
+from wbc.differential_drive import twist_from_wheel_speeds
 from wbc.errors import InputError, LinkError
 from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState

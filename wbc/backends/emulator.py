@@ -51,7 +51,7 @@ import numpy as np
 
 from wbc.backends.hardware import HardwareConfig, ServoMap
 from wbc.backends.mujoco_sim import MujocoBackend
-from wbc.base_kinematics import wheel_speeds
+from wbc.differential_drive import wheel_speeds
 from wbc.robot import RobotModel
 from wbc.state import Command
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from wbc.backends.base import BASE_JOINTS
+from wbc.backends.backend import BASE_JOINTS
 from wbc.errors import ConfigError
 from wbc.fields import Fields, read_toml
 from wbc.robot import RobotModel

@@ -38,8 +38,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from wbc.backends.base import Backend
-from wbc.base_kinematics import base_twist_from_world, twist_from_wheel_speeds
+from wbc.backends.backend import Backend
+from wbc.differential_drive import base_twist_from_world, twist_from_wheel_speeds
 from wbc.errors import ConfigError, InputError
 from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState

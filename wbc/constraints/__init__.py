@@ -1,6 +1,6 @@
-"""Constraints of the differential-IK QP, one class per file (see ``wbc.constraints.base``)."""
+"""Constraints of the differential-IK QP, one class per file (see ``wbc.constraints.constraint``)."""
 
-from wbc.constraints.base import Bounds, Constraint, Rows
+from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.constraints.obstacles import ObstacleConstraint

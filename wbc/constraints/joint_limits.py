@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbc.analysis.penalties import chan_dubey_weights
-from wbc.constraints.base import Bounds, Constraint
+from wbc.constraints.constraint import Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 

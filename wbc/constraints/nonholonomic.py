@@ -1,9 +1,9 @@
-"""The differential-drive base cannot move sideways: one equality row on the step (wbc.base_kinematics).
+"""The differential-drive base cannot move sideways: one equality row on the step (wbc.differential_drive).
 
 Row: lateral_row(ψ)·[Δx, Δy, Δψ] = −sin ψ Δx + cos ψ Δy = 0 at the current yaw ψ. Optional wheel-speed rows
 bound both wheels, |Δs ∓ (b/2)Δψ| ≤ r·ω_max·dt with Δs = cos ψ Δx + sin ψ Δy the forward displacement,
 b the track width, r the wheel radius and ω_max the wheel speed limit (rad/s). The controller turns the
-base step into a forward speed and a yaw rate, and those into wheel speeds (``base_kinematics.wheel_speeds``).
+base step into a forward speed and a yaw rate, and those into wheel speeds (``differential_drive.wheel_speeds``).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from wbc.constraints.base import Constraint, Rows
+from wbc.constraints.constraint import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 

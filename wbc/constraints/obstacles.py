@@ -57,12 +57,12 @@ import math
 import numpy as np
 
 from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradient, obstacle_gradient
-from wbc.constraints.base import Constraint, Rows
+from wbc.constraints.constraint import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.fields import number
 from wbc.obstacles import Scene
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective
+from wbc.tasks.task import Objective
 
 # The weight of the recovery cost of a pair closer than d_s (1/m²): hand tasks weigh 1e2-1e3 with residuals of
 # ~1e-2 m a tick, a recovery step is ~1e-4 m, so 1e6 makes recovery dominate whatever the tasks ask.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.constraints.base import Bounds, Constraint
+from wbc.constraints.constraint import Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective, Task
+from wbc.tasks.task import Objective, Task
 
 
 class DampingTask(Task):

@@ -37,7 +37,7 @@ from wbc.analysis.hessian import ChainHessian
 from wbc.analysis.similarity import alignment_terms
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Objective, Task, finite_array, joint_weight_scale
+from wbc.tasks.task import Objective, Task, finite_array, joint_weight_scale
 
 
 def _unit(value: object, field: str) -> np.ndarray:

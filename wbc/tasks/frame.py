@@ -11,7 +11,7 @@ so e = 0 at the target and, with the LWA Jacobian [J_v; J_ω] of the frame (6, n
                                                              its transpose is the left one, since the
                                                              world angular velocity perturbs R_err on the left)
 
-Feed-forward (``wbc.tasks.base``, method.md 10): a target moving with world twist ν* = [v*; ω*] (m/s, rad/s;
+Feed-forward (``wbc.tasks.task``, method.md 10): a target moving with world twist ν* = [v*; ω*] (m/s, rad/s;
 ṗ* = v*, Ṙ* = [ω*]× R*) changes the error at ∂e/∂t = −ṙ with
 
     ṙ_p = v*,    ṙ_R = Jlog₃(R_err) ω*                    (R_err = R R*ᵀ moves by −ω* on the right:
@@ -38,7 +38,7 @@ import pinocchio as pin
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit, finite_array, saturate
+from wbc.tasks.task import MAX_POSITION_ERROR, Objective, Task, check_limit, finite_array, saturate
 
 POSE_ROWS = {"pose": slice(0, 6), "position": slice(0, 3), "orientation": slice(3, 6)}
 _ROTATION_TOL = 1e-6
@@ -114,7 +114,7 @@ class PoseObjective:
     ``RelativeFrameTask``), J_e = L·J where L = blkdiag(I₃, Jlog₃(R_err)ᵀ) (module docstring). One 6×6 row
     transform B = √W·L and one product give the rows Ã = B J (k, nv) of
     the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
-    ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``):
+    ``max_position_error``, ``wbc.tasks.task.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``):
     the fewest NumPy calls per tick. The buffers belong to one task, so one instance per task.
     """
 
@@ -203,8 +203,8 @@ class FrameTask(Task):
         frame: a frame name, or 'left' / 'right' for that hand's tip frame.
         position_weight, orientation_weight: 1/m² and 1/rad², a number or 3 per-axis values (world axes).
         mode: 'pose' (6 rows), 'position' or 'orientation' (3 rows).
-        gain, lm_damping, name: see ``wbc.tasks.base``.
-        max_position_error: m, the position error the QP term uses is saturated at it (``wbc.tasks.base``).
+        gain, lm_damping, name: see ``wbc.tasks.task``.
+        max_position_error: m, the position error the QP term uses is saturated at it (``wbc.tasks.task``).
 
     A target far out of reach is fine: the QP makes the best step it can, the same for any target farther
     than ``max_position_error`` in one direction.

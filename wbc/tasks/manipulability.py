@@ -29,7 +29,7 @@ from wbc.analysis.hessian import ChainHessian
 from wbc.analysis.manipulability import singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
-from wbc.tasks.base import Task, finite_array, joint_weight_scale
+from wbc.tasks.task import Task, finite_array, joint_weight_scale
 
 _W_FLOOR = 1e-12
 

@@ -6,9 +6,9 @@ would drag the robot back to the origin of the world); pass ``joints`` to choose
 slides and hinges (nq = nv), so q − q* is the configuration difference (mink's q ⊖ q*). Weight 1/unit².
 
 A target beyond a joint's limits is taken at the limit (the nearest reachable posture), and the error of a
-selected unbounded joint enters the QP saturated at ``MAX_POSITION_ERROR`` per joint (``wbc.tasks.base``).
+selected unbounded joint enters the QP saturated at ``MAX_POSITION_ERROR`` per joint (``wbc.tasks.task``).
 
-Feed-forward (``wbc.tasks.base``): the reference of a planned trajectory q*(t) may carry its joint velocity
+Feed-forward (``wbc.tasks.task``): the reference of a planned trajectory q*(t) may carry its joint velocity
 q̇* (nv,), ṙ = q̇*[S], so the diagonal term's linear part is gain·W(q − q*) − dt·W q̇*. Where the target is
 clipped at a limit (at or beyond it) and q̇* points out of the limits, that joint's q̇* is taken as 0: the
 feed-forward never pushes through a limit that the clipped target sits on.
@@ -22,7 +22,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, finite_array
+from wbc.tasks.task import MAX_POSITION_ERROR, Objective, Task, finite_array
 
 
 class PostureTask(Task):

@@ -11,7 +11,7 @@ Jamisola–Roberts form J_rel = Ω(J_R − Ψ(r)J_L) of ``wbc.analysis.relative.
 ∂e_p/∂q = J_rel,v and ∂e_R/∂q = Jlog₃(R_err)ᵀ J_rel,ω (as in ``wbc.tasks.frame``). The columns of the shared
 torso joints vanish identically (method.md 1).
 
-Feed-forward (``wbc.tasks.base``): a moving target has the relative twist ν* = [v*; ω*] in left-hand axes
+Feed-forward (``wbc.tasks.task``): a moving target has the relative twist ν* = [v*; ω*] in left-hand axes
 (ṗ_left_target = v*, Ṙ_left_target = [ω*]× R_left_target, the convention of J_rel), and ṙ = [v*; Jlog₃(R_err) ω*]
 as in ``wbc.tasks.frame``.
 
@@ -28,7 +28,6 @@ import pinocchio as pin
 from wbc.analysis.relative import relative_jacobian
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit
 from wbc.tasks.frame import (
     PoseObjective,
     check_target,
@@ -39,6 +38,7 @@ from wbc.tasks.frame import (
     row_weights,
     saturated_pose_error,
 )
+from wbc.tasks.task import MAX_POSITION_ERROR, Objective, Task, check_limit
 
 
 class RelativeFrameTask(Task):

@@ -8,7 +8,7 @@ contribute any of:
 - ``compute_qp_equalities``: rows A Δq = b, A (p, nv), b (p,);
 - ``compute_metric``: per-joint weights w (nv,) ≥ 1 of the regulariser ‖Δq‖²_W (the weighted least-norm
   metric of method.md 3 and 5: motion toward a limit or an obstacle costs more before any bound binds);
-- ``compute_qp_objective``: a cost term (``wbc.tasks.base.Objective``) for recovering from a limit already
+- ``compute_qp_objective``: a cost term (``wbc.tasks.task.Objective``) for recovering from a limit already
   crossed: a demand to move that must never make the hard set infeasible, so it is a cost, not a row.
 Each returns None when it has nothing to add this tick. The arrays returned may be the constraint's own
 buffers, rewritten by its next call (the QP copies them when it assembles).
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wbc.robot import RobotModel
-from wbc.tasks.base import Objective
+from wbc.tasks.task import Objective
 
 
 @dataclass

@@ -10,7 +10,7 @@ import pytest
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error, generic_objective
 from wbc.errors import InputError
-from wbc.tasks.base_task import BaseTask
+from wbc.tasks.mobile_base import BaseTask
 
 
 def test_pose_jacobian_objective_and_closed_loop(robot):

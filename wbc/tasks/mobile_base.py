@@ -6,13 +6,13 @@ task's business.
 
 - Pose mode (``set_target``): e = [x − x*, y − y*, wrap(ψ − ψ*)] (3,), wrap to (−π, π]; J = I[base] (3, nv).
   A moving pose target may carry its rate ṙ = (ẋ*, ẏ*, ψ̇*) (m/s, m/s, rad/s, world axes), the feed-forward of
-  ``wbc.tasks.base``.
+  ``wbc.tasks.task``.
 - Velocity mode (``set_velocity``): the pose task whose target is re-anchored every tick at the current base
   pose plus v*·dt, i.e. e = −v*·dt (3,) with the same J; with gain 1 the objective alone gives
   Δq_base = v*·dt. v* = (ẋ, ẏ, ψ̇) in world axes, or (forward, left, ψ̇) in base axes with ``frame='base'``.
 
 The mode is the one of the last setter. Weight (3,) or a number: 1/m² on x, y and 1/rad² on yaw. The QP term
-uses the (x, y) error saturated at ``max_position_error`` (``wbc.tasks.base``), so a goal or a velocity request
+uses the (x, y) error saturated at ``max_position_error`` (``wbc.tasks.task``), so a goal or a velocity request
 however large asks for the same step as one that far in its direction.
 """
 
@@ -24,7 +24,7 @@ import numpy as np
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
-from wbc.tasks.base import (
+from wbc.tasks.task import (
     MAX_POSITION_ERROR,
     Objective,
     Task,
