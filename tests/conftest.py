@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from wbc.obstacles import Obstacle, Scene
+from wbc.obstacles import Obstacle
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 
 # Property tests draw the same examples on every run and machine (no example database, derandomised):
 # CI must not fail by chance, and a failure found once must reproduce from the test alone.

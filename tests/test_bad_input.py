@@ -21,8 +21,9 @@ from wbc.cli import main
 from wbc.constraints.obstacles import ObstacleConstraint
 from wbc.controller import ControllerConfig
 from wbc.errors import ConfigError, InputError
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
 from wbc.robot import RobotDescription, RobotModel
+from wbc.scene import Scene
 
 HUGE = "9" * 401  # a valid TOML/JSON integer far beyond the float range
 ROBOT = RobotDescription.load("humanoid15").directory

@@ -12,8 +12,8 @@ from tests.conftest import random_q
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.differential_drive import base_speed_limits, lateral_row, wheel_speeds
 from wbc.errors import ConfigError
-from wbc.obstacles import Scene
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 from wbc.state import RobotState
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
 

@@ -26,7 +26,8 @@ import time
 start = time.perf_counter()
 import numpy as np
 from wbc.controller import Controller, ControllerConfig, standard_constraints
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
+from wbc.scene import Scene
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, EllipsoidAlignmentTask, FrameTask, PostureTask

@@ -32,10 +32,11 @@ from wbc.backends.mujoco_sim import MujocoBackend
 from wbc.ceiling import static_ceiling
 from wbc.controller import ObstacleConfig
 from wbc.ik import HandProblem
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
 from wbc.paths import PathSamples, check_reachable, polyline_path, random_path, spline_path
 from wbc.planner import plan_path
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 from wbc.tracking import PathTracker, track
 
 SIDE = "left"

@@ -41,8 +41,9 @@ import numpy as np
 from wbc.constraints import JointLimitConstraint, VelocityLimit
 from wbc.constraints.obstacles import ObstacleConstraint
 from wbc.controller import Controller, ControllerConfig, standard_constraints
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask, RelativeFrameTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask

@@ -25,7 +25,7 @@ base into Ruckig's [forward path, yaw, joints]): no exception, finite command, p
 velocity) within the limits, jerk (reported, not a target), no lateral base velocity, wheel speeds within
 ``max_wheel_speed`` and consistent with the base twist, and obstacle and self-collision distances >= the stop
 distance - 1e-4 m for episodes that start clear of it. Distances are re-measured independently of
-``wbc.obstacles.Scene``: ``mujoco.mj_geomDistance`` on a MuJoCo model built here from the robot's MJCF plus
+``wbc.scene.Scene``: ``mujoco.mj_geomDistance`` on a MuJoCo model built here from the robot's MJCF plus
 the obstacle geoms, over the same pairs (every robot geom vs every obstacle, and ``default_self_pairs``).
 
 Output: a summary table (per solver: every violation class with its count, worst value and first seed;
@@ -58,8 +58,9 @@ import numpy as np  # noqa: E402
 from wbc.controller import Controller, ControllerConfig, standard_constraints  # noqa: E402
 from wbc.differential_drive import lateral_row, wheel_speeds  # noqa: E402
 from wbc.errors import InputError  # noqa: E402
-from wbc.obstacles import SHAPES, Obstacle, Scene, default_self_pairs, load_obstacles  # noqa: E402
+from wbc.obstacles import SHAPES, Obstacle, load_obstacles  # noqa: E402
 from wbc.robot import RobotModel  # noqa: E402
+from wbc.scene import Scene, default_self_pairs  # noqa: E402
 from wbc.state import RobotState  # noqa: E402
 from wbc.tasks import DampingTask, FrameTask, PostureTask  # noqa: E402
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask  # noqa: E402
@@ -267,7 +268,7 @@ class Distances:
     """Signed distances of the scene's pairs by ``mj_geomDistance`` on a model built here (not ``Scene``'s).
 
     Pairs: every robot geom (a geom on a body other than the world) with every obstacle, and the
-    self-collision candidates of ``wbc.obstacles.default_self_pairs``, as ``Scene`` declares them.
+    self-collision candidates of ``wbc.scene.default_self_pairs``, as ``Scene`` declares them.
     """
 
     def __init__(self, robot: RobotModel, obstacles: list[Obstacle], distmax: float = NEAR) -> None:
@@ -372,7 +373,7 @@ class Runner:
         self.distances = {True: Distances(self.robot, obstacles), False: Distances(self.robot, [])}
         mine = self.distances[True]
         if tuple(mine.obstacle_pairs + mine.self_pairs) != self.scene.pairs:  # the same pairs, measured apart
-            raise RuntimeError("the re-measured pairs are not the pairs of wbc.obstacles.Scene")
+            raise RuntimeError("the re-measured pairs are not the pairs of wbc.scene.Scene")
         self.stop = ControllerConfig().obstacles.stop_distance
         lim, g = self.robot.limits, self.robot.description.base
         self.geometry = g

@@ -20,12 +20,13 @@ from wbc.backends import BACKENDS
 from wbc.configuration_report import CHAINS, analyze_configuration, chain_jacobian
 from wbc.errors import InputError, WbcError
 from wbc.fields import dataclass_from_mapping, number, parse_json, read_toml, shown
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
 from wbc.paths import check_clearance, check_reachable, load_path
 from wbc.planner import Plan, PlannerConfig, plan_path
 from wbc.robot import Chain, RobotModel
 from wbc.run import run_on
 from wbc.scenario import Scenario, find_scenario, load_scenario, shipped_scenarios, with_overrides
+from wbc.scene import Scene
 
 # Distance cutoff of the analysis, metres: far larger than the controller's, so the nearest obstacle is
 # reported even when it is too far to weigh (the analysis is not time-critical).

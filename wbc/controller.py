@@ -173,7 +173,7 @@ class ControllerConfig:
 def standard_constraints(robot: RobotModel, config: ControllerConfig | None = None,
                          scene: Any = None) -> list[Constraint]:
     """The constraint set of issue 4: velocity, acceleration and joint limits, the non-holonomic base and,
-    given a ``wbc.obstacles.Scene``, the obstacle and self-collision damper."""
+    given a ``wbc.scene.Scene``, the obstacle and self-collision damper."""
     config = config or ControllerConfig()
     jl = config.joint_limits
     out: list[Constraint] = [

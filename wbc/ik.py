@@ -8,7 +8,7 @@ the neck and the other arm keep the seed's values. Every quantity is a function 
     hand position       p(x) − p*                 (3,)  m,   ∂/∂x = J_v (LWA, method.md 0)
     alignment error     e(x) = 1 − (θ̂ᵀv₁)²        ()    method.md 8 (``wbc.analysis.similarity``)
     elongation share    ρ(x) = θ̂ᵀAθ̂ / tr A         ()    method.md 8
-    clearance           d_i(x) − d_min            (P,)  m, the scene's signed distances (``wbc.obstacles``),
+    clearance           d_i(x) − d_min            (P,)  m, the scene's signed distances (``wbc.scene``),
                                                         clipped at the cutoff beyond which the query is blind
 
 ``HandProblem`` evaluates them once per x (a cache by x's bytes, since scipy asks for values and gradients
@@ -97,7 +97,7 @@ class HandProblem:
         joints: positions within the chain's joints of the ones that vary (default all), e.g. (0, 1, 2, 3) of
             the 5-joint arm for a problem with a 1-D null space; the others keep q_fixed's values.
         q_fixed: the full configuration (nq,) whose other entries stay fixed.
-        scene: a ``wbc.obstacles.Scene`` (obstacles and self-collision pairs) or None.
+        scene: a ``wbc.scene.Scene`` (obstacles and self-collision pairs) or None.
         d_min: the clearance every pair must keep, m.
         limit_margin: the distance the search keeps from each joint limit (rad).
     """

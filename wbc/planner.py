@@ -431,7 +431,7 @@ def plan_path(robot: RobotModel, side: str, path: PathSamples, q_start: np.ndarr
     ``from_start``: the plan starts at q_start itself (its hand must be at the path's start, within 1 mm; e.g.
     a phase that carries on from the last one's end, with an object in the hands), else at the first knot's
     best candidate;
-    ``scene`` (``wbc.obstacles.Scene``) the obstacles and self-collision pairs to keep ``config.clearance``
+    ``scene`` (``wbc.scene.Scene``) the obstacles and self-collision pairs to keep ``config.clearance``
     from. Raises ``InputError`` naming the first knot whose position no configuration reaches.
     """
     config = config or PlannerConfig()

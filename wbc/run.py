@@ -43,12 +43,12 @@ from wbc.controller import Controller, standard_constraints
 from wbc.errors import ConfigError, InputError
 from wbc.ik import HandProblem
 from wbc.loop import LoopConfig, LoopResult, run_loop
-from wbc.obstacles import Scene
 from wbc.paths import PathSamples, check_clearance, check_reachable
 from wbc.planner import Plan, knot_ceiling, plan_path
 from wbc.record import SIDES, HandRecord, RunRecord
 from wbc.robot import Chain, RobotModel
 from wbc.scenario import Phase, Scenario
+from wbc.scene import Scene
 from wbc.smoothing import JointMove
 from wbc.state import Command, RobotState
 from wbc.tasks import BaseTask, DampingTask, FrameTask, PostureTask, RelativeFrameTask

@@ -140,7 +140,7 @@ class PathTracker:
         robot: the model. path: the hand path (``wbc.paths.PathSamples``); plan: its ``wbc.planner.Plan``.
         q_start: (nq,) the configuration the other joints and the base are held at (default: the plan's
             first configuration, else the robot's home).
-        scene: a ``wbc.obstacles.Scene`` for the obstacle and self-collision constraint, or None.
+        scene: a ``wbc.scene.Scene`` for the obstacle and self-collision constraint, or None.
         controller_config: ``ControllerConfig``; config: ``TrackingConfig``.
     """
 

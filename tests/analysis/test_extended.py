@@ -21,7 +21,8 @@ from wbc.analysis.extended import (
 from wbc.analysis.penalties import PenaltyParameters, simox_obstacle_rows
 from wbc.configuration_report import chain_jacobian
 from wbc.errors import InputError
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
+from wbc.scene import Scene
 
 TABLE = Path(__file__).resolve().parents[2] / "scenarios" / "obstacles" / "table.toml"
 

@@ -10,7 +10,8 @@ import pytest
 from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
 from wbc.constraints.obstacles import LEVER_LENGTH, ObstacleConstraint
 from wbc.errors import ConfigError
-from wbc.obstacles import Obstacle, Scene, load_obstacles
+from wbc.obstacles import Obstacle, load_obstacles
+from wbc.scene import Scene
 
 DT = 0.01
 TABLE = Path(__file__).resolve().parents[2] / "scenarios" / "obstacles" / "table.toml"

@@ -22,8 +22,9 @@ from hypothesis import strategies as st
 from wbc.controller import Controller, ControllerConfig, standard_constraints
 from wbc.differential_drive import base_speed_limits, lateral_row
 from wbc.errors import InputError
-from wbc.obstacles import Scene, load_obstacles
+from wbc.obstacles import load_obstacles
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask

@@ -1,6 +1,6 @@
 """Velocity-damper obstacle and self-collision constraint with the obstacle metric (method.md 5, 10).
 
-For every pair of ``wbc.obstacles.Scene`` (robot geom vs obstacle, and the self-collision pairs: arm vs arm,
+For every pair of ``wbc.scene.Scene`` (robot geom vs obstacle, and the self-collision pairs: arm vs arm,
 arm vs torso) with signed distance d < d_i (influence distance), the damper (Faverjon–Tournassoud, in the
 consistent displacement form of method.md 10) asks
 
@@ -60,8 +60,8 @@ from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradie
 from wbc.constraints.constraint import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.fields import number
-from wbc.obstacles import Scene
 from wbc.robot import RobotModel
+from wbc.scene import Scene
 from wbc.tasks.task import Objective
 
 # The weight of the recovery cost of a pair closer than d_s (1/m²): hand tasks weigh 1e2-1e3 with residuals of

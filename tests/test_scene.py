@@ -1,4 +1,4 @@
-"""Obstacle files, the collision scene and its distance query (wbc/obstacles.py)."""
+"""The collision scene and its distance query (wbc/scene.py); obstacle files (wbc/obstacles.py)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from wbc import obstacles
+from wbc import scene as scene_module
 from wbc.errors import ConfigError
-from wbc.obstacles import DistanceQuery, Obstacle, Scene, _contact_views, load_obstacles
+from wbc.obstacles import Obstacle, load_obstacles
 from wbc.robot import RobotModel
+from wbc.scene import DistanceQuery, Scene, _contact_views
 
 TABLE = Path(__file__).resolve().parents[1] / "scenarios" / "obstacles" / "table.toml"
 # The left hand's collision capsule in its body frame (humanoid15.xml).
@@ -246,7 +247,7 @@ def test_a_pair_with_several_contacts_keeps_its_nearest(robot):
 
 def test_contact_layouts_forgotten_when_full(robot, monkeypatch):
     """A scene keeps at most ``_LAYOUTS`` contact layouts; past that it starts over, with the same results."""
-    monkeypatch.setattr(obstacles, "_LAYOUTS", 2)
+    monkeypatch.setattr(scene_module, "_LAYOUTS", 2)
     scene = Scene(robot, [*EVERY_SHAPE, STEP])
     rng = np.random.default_rng(9)
     for _ in range(30):
