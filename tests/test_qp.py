@@ -9,10 +9,12 @@ import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import every_task, set_targets
+from wbc.bounds import merge_bounds
 from wbc.constraints import JointLimitConstraint
 from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
-from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, INF, QP, SOLVERS, make_backend, merge_bounds
+from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, QP
+from wbc.solvers import INF, SOLVERS, make_solver
 from wbc.tasks import FrameTask, PostureTask
 from wbc.tasks.task import Objective, Task
 
@@ -45,7 +47,7 @@ def violation(x, C, bu, bl):
 def test_solvers_match_daqp_on_random_problems(solver):
     rng = np.random.default_rng(7)
     # accuracy, not speed: a time limit far above the default, as the machine running the tests may be loaded
-    reference, backend = make_backend("daqp", NV), make_backend(solver, NV, time_limit=1.0)
+    reference, backend = make_solver("daqp", NV), make_solver(solver, NV, time_limit=1.0)
     for trial in range(40):
         m_in = int(rng.integers(0, 30))
         problem = random_problem(rng, m_in=m_in)
@@ -61,11 +63,11 @@ def test_daqp_reuses_its_sense_vector_only_for_the_same_row_and_equality_counts(
     """One workspace across problems whose row count, equality count or both change (the same total with a
     different split too), each solved as by a fresh backend, bit for bit."""
     rng = np.random.default_rng(11)
-    backend = make_backend("daqp", NV)
+    backend = make_solver("daqp", NV)
     for m_in, m_eq in ((12, 1), (12, 1), (11, 2), (13, 0), (13, 0), (3, 2), (20, 1), (12, 1)):
         problem = random_problem(rng, m_in=m_in, m_eq=m_eq)
         x, status = backend.solve(*problem)
-        x_fresh, status_fresh = make_backend("daqp", NV).solve(*problem)
+        x_fresh, status_fresh = make_solver("daqp", NV).solve(*problem)
         assert x is not None and status == status_fresh
         np.testing.assert_array_equal(x, x_fresh)
         assert violation(x, *problem[2:5]) < 1e-6

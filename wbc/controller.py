@@ -53,9 +53,10 @@ from wbc.constraints.velocity import AccelerationLimit, VelocityLimit
 from wbc.differential_drive import base_speed_limits, wheel_speeds
 from wbc.errors import ConfigError, WbcError
 from wbc.fields import dataclass_from_mapping, integer, number, read_toml
-from wbc.qp import QP, RELAX_LEVELS, SOLVERS
+from wbc.qp import QP, RELAX_LEVELS
 from wbc.robot import Chain, RobotModel
 from wbc.smoothing import Smoother
+from wbc.solvers import SOLVERS
 from wbc.state import Command, RobotState
 from wbc.tasks.task import Task
 
@@ -108,7 +109,7 @@ class ObstacleConfig:
 class ControllerConfig:
     """Every controller parameter, as data.
 
-    dt: control period (s). solver: one of ``wbc.qp.SOLVERS``. regularization: ε of ε‖Δq‖²_W.
+    dt: control period (s). solver: one of ``wbc.solvers.SOLVERS``. regularization: ε of ε‖Δq‖²_W.
     metric_cap: cap of each W entry. tolerance: accepted row violation of a QP solution (units of Δq).
     solve_time_limit: the longest an OSQP solve may run, s (daqp and ProxQP are bounded by iteration caps).
     velocity_scale, acceleration_scale: fractions of the robot.toml limits used by the QP bounds.

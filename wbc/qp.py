@@ -1,4 +1,4 @@
-"""The differential-IK QP: assembly from tasks and constraints, and solver adapters (method.md 3, 10).
+"""The differential-IK QP: its assembly from tasks and constraints, the solve and its checks (method.md 3, 10).
 
 Variable Δq (nv,), the joint displacement over one period dt (s). The problem is
 
@@ -9,12 +9,8 @@ where ε‖Δq‖²_W is the weighted least-norm regulariser of method.md 3 (P e
 constraints: Chan–Dubey joint-limit weights times obstacle weights, method.md 3 and 5), capped so H stays
 well conditioned. Bounds are the solver's simple bounds, never rows (pitfalls.md: half of daqp's time).
 
-Solvers (``SOLVERS``), each through its own API with a reused workspace and preallocated arrays:
-- ``daqp``: dual active set, exact; the default and the reference of the tests.
-- ``osqp``: ADMM with a fixed sparsity pattern (rows padded to a capacity) updated in place; default
-  tolerance 1e-3 misses the step by its own size (pitfalls.md, pink#163), so eps_abs = 1e-9, eps_rel = 0,
-  polishing on.
-- ``proxqp``: proxsuite dense ProxQP with box constraints, eps_abs = 1e-9.
+The solver (``wbc.solvers``: daqp, OSQP or ProxQP) sees the assembled data; the box is the constraints' boxes
+merged by priority (``wbc.bounds``).
 A failed OSQP or ProxQP solve is retried with daqp on the same data (``QP.solve``): measured on the fuzz
 tool's episodes, OSQP ran into its time limit on ~20 % of solves and ProxQP called ~9 % of feasible problems
 infeasible (its padded rows; ~3 % even when the preconditioner is updated), which alone would make the
@@ -24,7 +20,7 @@ Every solution is checked: the box is enforced exactly by clipping and any row v
 
 Bounded and validated: non-finite data (H, c, rows, bounds) fails the solve before any solver sees it (ProxQP
 iterated for minutes on inf data and reported a NaN target as solved, pitfalls.md); every solver runs under
-an iteration cap and OSQP under a time limit (``TIME_LIMIT``), so a solve ends within milliseconds.
+an iteration cap and OSQP under a time limit (``wbc.solvers``), so a solve ends within milliseconds.
 
 What gives way (``build``'s ``relax``): tasks are costs, so they give way first, always. No inequality row asks
 more than the merged box can deliver along it: h is floored at min over the box of G Δq (a damper row cannot
@@ -42,26 +38,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import daqp
 import numpy as np
 
+from wbc.bounds import merge_bounds
 from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
+from wbc.solvers import INF, TIME_LIMIT, Solver, make_solver
 from wbc.tasks.task import Objective, Task
 
-SOLVERS = ("daqp", "osqp", "proxqp")
-INF = 1e20  # what the solvers read as "unbounded"
 RELAX_LEVELS = ("acceleration", "hold")  # ``QP.build``'s fallbacks, in the order the controller tries them
-# Per-solve caps. An active-set solve of nv variables and m rows needs at most a few (nv + m) iterations; the
-# ADMM and proximal solvers converge on this problem in well under a hundred (measured), so the caps only cut
-# runaway solves short. ``QP.time_limit`` (s) bounds the ADMM solve (OSQP's own limit); the others' iteration
-# caps bound them (measured: ProxQP ~5 us an inner iteration here, daqp a few us an active-set change).
-DAQP_ITERATIONS = 1000
-OSQP_ITERATIONS = 4000
-PROXQP_ITERATIONS = 60
-PROXQP_INNER_ITERATIONS = 10
-TIME_LIMIT = 5e-3
 # A floored row keeps this much room (units of Δq) beyond the box's vertex: a feasible set of zero width is exact
 # for daqp but read as infeasible by the iterative solvers (ProxQP, measured: 1448 of 9254 solves in fuzz episodes).
 FLOOR_ROOM = 1e-7
@@ -85,185 +71,6 @@ class QPResult:
     status: str
     violation: float
     solve_time: float
-
-
-class _Backend:
-    """Solves ½xᵀHx + cᵀx s.t. lb ≤ x ≤ ub, l ≤ C x ≤ u (equalities have l = u), with C (m, nv) and the
-    bounds stacked as daqp reads them: ``bu`` = [ub; u] and ``bl`` = [lb; l], each (nv + m,); the last
-    ``n_eq`` rows are the equalities."""
-
-    def __init__(self, nv: int, time_limit: float = TIME_LIMIT) -> None:
-        self.nv = nv
-        self.time_limit = time_limit
-
-    def solve(self, H: np.ndarray, c: np.ndarray, C: np.ndarray, bu: np.ndarray, bl: np.ndarray,
-              n_eq: int) -> tuple[np.ndarray | None, str]:
-        raise NotImplementedError
-
-
-class _Daqp(_Backend):
-    """daqp.solve on the stacked bound vectors as given (the QP writes them in place); equality rows by
-    ``sense`` 5."""
-
-    def __init__(self, nv: int, time_limit: float = TIME_LIMIT) -> None:
-        super().__init__(nv, time_limit)
-        self._sense = np.zeros(0, dtype=np.int32)
-        self._n_eq = 0
-
-    def solve(self, H, c, C, bu, bl, n_eq):
-        sense = self._sense
-        # daqp copies sense into its workspace and never writes it back, so it is kept until the row count
-        # or the equality count changes (the equalities are the last rows)
-        if sense.size != bu.size or n_eq != self._n_eq:
-            sense = self._sense = np.zeros(bu.size, dtype=np.int32)
-            sense[bu.size - n_eq:] = 5
-            self._n_eq = n_eq
-        x, _, flag, _ = daqp.solve(H, c, C, bu, bl, sense, iter_limit=DAQP_ITERATIONS)
-        return (x if flag == 1 else None), f"daqp exitflag {flag}"
-
-
-class _Osqp(_Backend):
-    """OSQP with a dense, fixed sparsity pattern: constraints [I; C padded to ``capacity`` rows]."""
-
-    def __init__(self, nv: int, time_limit: float = TIME_LIMIT, capacity: int = 32) -> None:
-        super().__init__(nv, time_limit)
-        self._solver = None
-        self._capacity = 0
-        rows, cols = np.triu_indices(nv)
-        order = np.lexsort((rows, cols))  # column-major order of the upper triangle = P's csc data order
-        self._triu = (rows[order], cols[order])
-        self._ensure(capacity)
-
-    def _ensure(self, rows: int) -> None:
-        if rows <= self._capacity and self._solver is not None:
-            return
-        import osqp
-        from scipy import sparse
-
-        if rows > self._capacity:
-            self._capacity = max(rows, 2 * self._capacity, 8)
-        n, cap = self.nv, self._capacity
-        self._P = sparse.csc_matrix(np.triu(np.ones((n, n))))
-        self._A_dense = np.zeros((n + cap, n))
-        self._A_dense[:n] = np.eye(n)
-        A = sparse.csc_matrix(np.ones((n + cap, n)))
-        self._l, self._u = np.full(n + cap, -INF), np.full(n + cap, INF)
-        self._solver = osqp.OSQP()
-        self._solver.setup(self._P, np.zeros(n), A, self._l, self._u, verbose=False, eps_abs=1e-9, eps_rel=0.0,
-                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, max_iter=OSQP_ITERATIONS,
-                           time_limit=self.time_limit, warm_starting=True, adaptive_rho=True)
-        self._status_ok = osqp.SolverStatus.OSQP_SOLVED
-
-    def solve(self, H, c, C, bu, bl, n_eq):
-        m = C.shape[0]
-        self._ensure(m)
-        k = self.nv + m
-        A = self._A_dense
-        A[self.nv:k] = C
-        A[k:] = 0.0
-        self._l[:k], self._u[:k] = bl, bu
-        self._l[k:], self._u[k:] = -INF, INF
-        # csc data of a full pattern is column-major; P keeps the upper triangle column by column.
-        self._solver.update(Px=H[self._triu], Ax=A.ravel(order="F"), q=c, l=self._l, u=self._u)
-        res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val == self._status_ok
-        if not ok:  # a failed solve leaves a poisoned state (huge duals, rho): set up afresh next time
-            self._solver = None
-        return (np.array(res.x) if ok else None), f"osqp {res.info.status}"
-
-
-class _Proxqp(_Backend):
-    """proxsuite dense ProxQP with box constraints; rows padded to a capacity, equalities as l = u."""
-
-    def __init__(self, nv: int, time_limit: float = TIME_LIMIT, capacity: int = 32) -> None:
-        super().__init__(nv, time_limit)
-        import proxsuite  # here, not in the first solve: the import took ~6 ms of the first tick
-
-        self._proxqp = proxsuite.proxqp
-        self._qp = None
-        self._capacity = capacity
-
-    def solve(self, H, c, C, bu, bl, n_eq):
-        proxqp = self._proxqp
-        m = C.shape[0]
-        n = self.nv
-        if self._qp is None or m > self._capacity:
-            self._capacity = max(m, self._capacity)
-            self._qp = proxqp.dense.QP(n, 0, self._capacity, True)
-            s = self._qp.settings
-            s.eps_abs, s.eps_rel, s.verbose = 1e-9, 0.0, False
-            s.max_iter, s.max_iter_in = PROXQP_ITERATIONS, PROXQP_INNER_ITERATIONS
-            s.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
-            self._C = np.zeros((self._capacity, n))
-            self._l, self._u = np.full(self._capacity, -INF), np.full(self._capacity, INF)
-            self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
-            self._initialised = False
-        self._C[:m] = C
-        self._C[m:] = 0.0
-        self._l[:m], self._u[:m] = bl[n:], bu[n:]
-        self._l[m:], self._u[m:] = -INF, INF
-        args = dict(H=H, g=c, A=None, b=None, C=self._C, l=self._l, u=self._u, l_box=bl[:n], u_box=bu[:n])
-        if self._initialised:
-            self._qp.update(**args, update_preconditioner=True)
-        else:
-            self._qp.init(**args)
-            self._initialised = True
-        self._qp.solve()
-        ok = self._qp.results.info.status == self._solved
-        return (np.array(self._qp.results.x) if ok else None), f"proxqp {self._qp.results.info.status.name}"
-
-
-def make_backend(name: str, nv: int, time_limit: float = TIME_LIMIT) -> _Backend:
-    if name not in SOLVERS:
-        raise ConfigError(f"solver = {name!r}: expected one of {list(SOLVERS)}")
-    return {"daqp": _Daqp, "osqp": _Osqp, "proxqp": _Proxqp}[name](nv, time_limit)
-
-
-def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.ndarray] | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Intersect boxes in ascending ``priority``; a disjoint box collapses to the nearest point of the
-    intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty.
-    ``out``: arrays (lb, ub) to write the result into (returned), else new ones."""
-    lb, ub = out if out is not None else (np.empty(nv), np.empty(nv))
-    if not bounds:
-        lb.fill(-np.inf)
-        ub.fill(np.inf)
-        return lb, ub
-    if len(bounds) == 1:
-        lb[:], ub[:] = bounds[0].lower, bounds[0].upper
-        return lb, ub
-    # Intersected in place, the first two boxes straight into (lb, ub), in the given order: max and min are
-    # exact, so the order of boxes that all intersect is immaterial. lb only rises and ub only falls, so a box
-    # disjoint from the intersection before it (rare: a start outside the limits) leaves lb > ub at the end,
-    # whatever the order: one check for all boxes, then the general path redoes the merge by priority.
-    first, second = bounds[0], bounds[1]
-    np.maximum(first.lower, second.lower, out=lb)
-    np.minimum(first.upper, second.upper, out=ub)
-    for b in bounds[2:]:
-        np.maximum(lb, b.lower, out=lb)
-        np.minimum(ub, b.upper, out=ub)
-    if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
-        return _merge_disjoint(sorted(bounds, key=_priority), lb, ub)
-    return lb, ub
-
-
-def _merge_disjoint(ordered: Sequence[Bounds], lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``merge_bounds`` of boxes sorted by priority, any of them disjoint, into (lb, ub)."""
-    lo, hi = ordered[0].lower, ordered[0].upper
-    for b in ordered[1:]:
-        new_lo, new_hi = np.maximum(lo, b.lower), np.minimum(hi, b.upper)
-        empty = new_lo > new_hi
-        if empty.any():
-            nearest = np.where(b.lower > hi, hi, lo)
-            new_lo[empty] = nearest[empty]
-            new_hi[empty] = nearest[empty]
-        lo, hi = new_lo, new_hi
-    lb[:], ub[:] = lo, hi
-    return lb, ub
-
-
-def _priority(b: Bounds) -> int:
-    return b.priority
 
 
 def _diagonal_view(H: np.ndarray) -> np.ndarray:
@@ -305,8 +112,8 @@ class QP:
         self.solver = solver
         if not (np.isfinite(time_limit) and time_limit > 0):
             raise ConfigError(f"time_limit = {time_limit!r}: expected a positive duration in seconds")
-        self._backend = make_backend(solver, nv, time_limit)
-        self._exact = None if solver == "daqp" else make_backend("daqp", nv)  # ``solve``'s fallback
+        self._backend = make_solver(solver, nv, time_limit)
+        self._exact = None if solver == "daqp" else make_solver("daqp", nv)  # ``solve``'s fallback
         self.fallbacks = 0
         self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
         if gain_cap is not None and not (np.isfinite(gain_cap) and 0 < gain_cap):
@@ -348,7 +155,7 @@ class QP:
 
     def _allocate_rows(self, rows: int) -> None:
         """Room for ``rows`` constraint rows, zeroed: C and the stacked bound vectors of the backends, [ub; u]
-        and [lb; l] (``_Backend``), whose views are the solver box (``_ub_solver``, ``_lb_solver``) and the rows'
+        and [lb; l] (``Solver``), whose views are the solver box (``_ub_solver``, ``_lb_solver``) and the rows'
         bounds (``_up``, ``_lo``), so both are written where the solver reads them."""
         nv = self.nv
         self._C, self._bu, self._bl = np.zeros((rows, nv)), np.zeros(nv + rows), np.zeros(nv + rows)
@@ -609,7 +416,7 @@ class QP:
         exact.status = f"{result.status}; daqp fallback: {exact.status}"
         return exact
 
-    def _solve_with(self, backend: _Backend, name: str, start: float) -> QPResult:
+    def _solve_with(self, backend: Solver, name: str, start: float) -> QPResult:
         try:
             x, status = backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:

@@ -9,10 +9,10 @@ import pytest
 
 from tests.conftest import random_q
 from wbc.analysis.penalties import motion_joint_limit_weights
+from wbc.bounds import merge_bounds
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.velocity import VelocityLimit
 from wbc.errors import ConfigError
-from wbc.qp import merge_bounds
 
 DT = 0.01
 
