@@ -10,45 +10,62 @@ Then, for the joints of the frame's chain (totally ordered along it):
 
 Off-chain columns contribute zeros automatically. Prismatic joints enter through ω = 0. Valid only for
 LOCAL_WORLD_ALIGNED Jacobians; the tests check it against central differences of Pinocchio's Jacobian.
+The formula is the kernel ``chain_hessian``, which ``ChainHessian`` and ``kinematic_hessian`` call.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-# _SKEW maps ω (3,) to the flattened [ω]× (9,), so all cross products of a tick are one matrix product.
-_SKEW = np.zeros((3, 9))
-for _i, _j, _l, _sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
-    _SKEW[_l, 3 * _i + _j] = _sign
+
+@njit(cache=True)
+def chain_hessian(J_path: np.ndarray, columns: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """H[k] = ∂J_chain/∂q_path[k] (method.md 8) into out (p, rows, m), returned, from the LWA Jacobian J_path
+    (6, p) over the path's joints (ascending velocity indices) and the positions ``columns`` (m,) of the chain's
+    joints among them (ascending). ``out`` with rows = 3 takes the translational rows only, with rows = 6 both:
+
+        ∂a_i/∂q_k = ω_k × a_i (k ≤ i),  ω_i × a_k (i < k);   ∂ω_i/∂q_k = ω_k × ω_i (k < i), else 0
+
+    Compiled (numba); ``.py_func`` is the same code in Python."""
+    angular = out.shape[1] == 6
+    for k in range(J_path.shape[1]):
+        for c in range(columns.shape[0]):
+            i = columns[c]
+            # both branches of ∂a_i/∂q_k are ω_s × a_t with s the earlier joint of the two, t the later
+            s, t = (k, i) if k <= i else (i, k)
+            out[k, 0, c] = J_path[4, s] * J_path[2, t] - J_path[5, s] * J_path[1, t]
+            out[k, 1, c] = J_path[5, s] * J_path[0, t] - J_path[3, s] * J_path[2, t]
+            out[k, 2, c] = J_path[3, s] * J_path[1, t] - J_path[4, s] * J_path[0, t]
+            if not angular:
+                continue
+            if k < i:
+                out[k, 3, c] = J_path[4, k] * J_path[5, i] - J_path[5, k] * J_path[4, i]
+                out[k, 4, c] = J_path[5, k] * J_path[3, i] - J_path[3, k] * J_path[5, i]
+                out[k, 5, c] = J_path[3, k] * J_path[4, i] - J_path[4, k] * J_path[3, i]
+            else:
+                out[k, 3, c] = 0.0
+                out[k, 4, c] = 0.0
+                out[k, 5, c] = 0.0
+    return out
 
 
 class ChainHessian:
-    """H[k] = ∂J_chain/∂q_path[k], shape (p, rows, m), from the frame's LWA Jacobian over ``path`` (6, p).
+    """H[k] = ∂J_chain/∂q_path[k], shape (p, rows, m), from the frame's LWA Jacobian over ``path`` (6, p)
+    (``chain_hessian``, method.md 8).
 
     ``path`` (p,) and ``chain`` (m,) are ascending velocity indices with ``chain`` ⊆ ``path``: the
     differentiation variables are every joint that moves the frame (an upstream joint outside the chain
     still moves the chain's columns), the columns only the chain's. ``angular=False`` returns the
-    translational rows only (rows = 3). The masks are built once, so a call costs a few microseconds.
+    translational rows only (rows = 3).
     """
 
     def __init__(self, path: np.ndarray, chain: np.ndarray, angular: bool = True) -> None:
         self.sub = np.searchsorted(path, chain)
-        self._all = self.sub.size == np.asarray(path).size
-        k = np.arange(np.asarray(path).size)[:, None, None]
-        i = np.arange(np.asarray(path).size)[None, None, :]
-        self._at_or_before = k <= i  # (p, 1, p): k ≼ i
-        self._before = (k < i).astype(float)  # k ≺ i
-        self.angular = angular
+        self.shape = (np.asarray(path).size, 6 if angular else 3, self.sub.size)
 
     def __call__(self, J_path: np.ndarray) -> np.ndarray:
-        p = J_path.shape[1]
-        a, w = J_path[:3], J_path[3:]
-        skew = (w.T @ _SKEW).reshape(3 * p, 3)  # rows (k, r): [ω_k]×
-        w_x_a = (skew @ a).reshape(p, 3, p)  # [k, :, i] = ω_k × a_i; its (i, :, k) transpose is ω_i × a_k
-        H = np.where(self._at_or_before, w_x_a, w_x_a.transpose(2, 1, 0))
-        if self.angular:
-            H = np.concatenate((H, (skew @ w).reshape(p, 3, p) * self._before), axis=1)
-        return H if self._all else H[:, :, self.sub]
+        return chain_hessian(J_path, self.sub, np.empty(self.shape))
 
 
 def kinematic_hessian(J: np.ndarray) -> np.ndarray:
