@@ -1,4 +1,5 @@
-"""Yoshikawa manipulability, ellipsoids, condition number and the manipulability gradient (method.md 2, 8)."""
+"""Yoshikawa manipulability, ellipsoids, condition number and the manipulability gradient (method.md 2, 8); the
+singular-value gradient kernel against its Python code and the former NumPy formulas."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.conftest import at_columns, central_difference, random_q
 from wbc.analysis.hessian import kinematic_hessian
@@ -13,6 +16,7 @@ from wbc.analysis.manipulability import (
     force_ellipsoid,
     inverse_condition_number,
     manipulability_gradient,
+    singular_value_gradient,
     singular_value_product,
     singular_values,
     velocity_ellipsoid,
@@ -112,3 +116,39 @@ def test_gradient_for_full_row_rank_matches_rtb_trace_form(robot):
     w = yoshikawa(J)
     trace_form = np.array([w * np.trace(np.linalg.solve(J @ J.T, J @ H[k].T)) for k in range(J.shape[1])])
     np.testing.assert_allclose(manipulability_gradient(J, H), trace_form, rtol=1e-9, atol=1e-12)
+
+
+def _old_numpy_gradient(J, H):
+    """The former NumPy ``manipulability_gradient`` (the reference the kernel must match)."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    others = np.array([np.prod(np.delete(s, i)) for i in range(s.size)])
+    return np.einsum("mi,kmn,in->ki", U, H, Vt) @ others
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["wide", "tall", "near-singular"]))
+def test_the_kernel_is_its_python_code_and_the_old_numpy_copies(seed, kind):
+    """``singular_value_gradient`` compiled equals its Python code bit for bit; within 1e-12 (relative to
+    max(|x|, 1)) of the former ``manipulability_gradient`` and of ``ManipulabilityTask``'s former log gradient
+    ⟨J̃⁺ᵀ, S H_k C⟩, on wide, tall (a 5-joint arm's 6 rows) and near-singular Jacobians."""
+    rng = np.random.default_rng(seed)
+    rows = int(rng.choice([3, 6]))
+    m = int(rng.integers(rows, 10)) if kind != "tall" else int(rng.integers(2, rows))
+    n = int(rng.integers(1, 12))
+    J = rng.normal(size=(rows, m))
+    if kind == "near-singular":
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        J = (U * np.append(s[:-1], 10.0 ** rng.uniform(-6, -2))) @ Vt
+    H = rng.normal(size=(n, rows, m))
+    row_scale, column_scale = rng.uniform(0.1, 2.0, rows), rng.uniform(0.2, 1.0, m)
+    U, s, Vt = np.linalg.svd(J * row_scale[:, None] * column_scale, full_matrices=False)
+    df_ds = rng.normal(size=s.size)
+    ours = singular_value_gradient(U, df_ds, Vt, H, row_scale, column_scale, np.empty(n))
+    python = singular_value_gradient.py_func(U, df_ds, Vt, H, row_scale, column_scale, np.full(n, np.nan))
+    np.testing.assert_array_equal(ours, python)
+    H_scaled = H * row_scale[:, None] * column_scale
+    old_log = H_scaled.reshape(n, -1) @ ((U / s) @ Vt).ravel()
+    log = singular_value_gradient(U, 1.0 / s, Vt, H, row_scale, column_scale, np.empty(n))
+    np.testing.assert_allclose(log, old_log, rtol=0, atol=1e-12 * max(np.abs(old_log).max(), 1.0))
+    old = _old_numpy_gradient(J, H)
+    np.testing.assert_allclose(manipulability_gradient(J, H), old, rtol=0, atol=1e-12 * max(np.abs(old).max(), 1.0))

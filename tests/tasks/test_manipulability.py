@@ -81,3 +81,36 @@ def test_gradient_agrees_with_analysis(robot):
     assert task.manipulability(robot) == pytest.approx(w, rel=1e-12)
     expected = -manipulability_gradient(J, H) / w
     assert np.abs(task.compute_jacobian(robot)[0, idx] - expected).max() < 1e-9 * np.abs(expected).max()
+
+
+def _old_error_and_jacobian(robot, task):
+    """The task's (e, J) by its former NumPy formulas (the reference the kernel must match): the Hessian scaled by
+    S and W^{-1/2}, contracted with K = J̃⁺ᵀ = U Σ⁻¹ Vᵀ."""
+    J_chain = robot.jacobian(task.frame)[:, task.chain_indices]
+    row_scale = task._row_scale[:, None]
+    scale = np.ones(task.chain_indices.size) if task._scale is None else task._scale
+    J = J_chain[task._rows] * row_scale * scale
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    w = float(np.prod(s))
+    jacobian = np.zeros((1, robot.nv))
+    e = task.log_target - np.log(max(w, 1e-12))
+    if e > 0.0 and w > 1e-12:
+        H = kinematic_hessian(J_chain)[:, task._rows] * row_scale * scale
+        jacobian[0, task.chain_indices] = -(H.reshape(H.shape[0], -1) @ ((U / s) @ Vt).ravel())
+    return np.array([max(e, 0.0)]), jacobian
+
+
+def test_error_and_jacobian_match_the_former_numpy_formulas(robot):
+    """(e, J) within 1e-12 (relative to max(|x|, 1)) of the former formulas, on random configurations, sides,
+    chains, rows, κ_rot and joint weights."""
+    rng = np.random.default_rng(64)
+    for case in range(60):
+        task = ManipulabilityTask(robot, target=rng.choice([1e-3, 1e3]), side=("left", "right")[case % 2],
+                                  chain=(Chain.HIP_ARM, Chain.ARM, Chain.BASE_HIP_ARM)[case % 3],
+                                  rows=("full", "translation")[case % 4 // 2], kappa_rot=rng.uniform(0.1, 1.0))
+        task.set_joint_weights(rng.uniform(1.0, 5.0, robot.nv) if case % 5 else None)
+        robot.update(random_q(robot, rng))
+        e, J = task.compute_error_and_jacobian(robot)
+        old_e, old_J = _old_error_and_jacobian(robot, task)
+        np.testing.assert_allclose(e, old_e, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(J, old_J, rtol=0, atol=1e-12 * max(np.abs(old_J).max(), 1.0))

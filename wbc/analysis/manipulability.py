@@ -3,7 +3,8 @@
 Conventions (method.md 0, 2): J has shape (m, n) and rows [v; ω] (linear first). Its thin SVD is
 J = U Σ Vᵀ with σ₁ ≥ … ≥ σ_k, k = min(m, n); A = J Jᵀ has eigenpairs (λ_i = σ_i², u_i).
 Mixed-unit 6×6 ellipsoids are meaningless as shapes, so ellipsoids are built on the translational block
-(rows 0:3) unless a caller passes another block explicitly.
+(rows 0:3) unless a caller passes another block explicitly. The gradients of measures of the singular values
+are the kernel ``singular_value_gradient``, which ``manipulability_gradient`` and ``ManipulabilityTask`` call.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 # Singular values below this fraction of σ₁ count as zero (rank and condition number).
 RANK_TOL = 1e-12
@@ -86,14 +88,39 @@ def force_ellipsoid(J: np.ndarray) -> Ellipsoid:
 def manipulability_gradient(J: np.ndarray, H: np.ndarray) -> np.ndarray:
     """Gradient of w = ∏σ_i over q, shape (n,) (method.md 8), from J (m, n) and its Hessian H (n, m, n).
 
-    ∂w/∂q_k = Σ_i (∏_{j≠i} σ_j) u_iᵀ H_k v_i: the log-derivative Σ_i u_iᵀH_k v_i/σ_i multiplied out so it
-    stays finite at a singularity. Assumes simple singular values (generic configurations). For m > n this
-    is the gradient of ``singular_value_product``; Yoshikawa's w is identically 0 there.
+    ∂w/∂q_k = Σ_i (∏_{j≠i} σ_j) u_iᵀ H_k v_i (``singular_value_gradient``): the log-derivative
+    Σ_i u_iᵀH_k v_i/σ_i multiplied out so it stays finite at a singularity. Assumes simple singular values
+    (generic configurations). For m > n this is the gradient of ``singular_value_product``; Yoshikawa's w is
+    identically 0 there.
     """
-    J = np.asarray(J, dtype=float)
+    J, H = np.asarray(J, dtype=float), np.asarray(H, dtype=float)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    k = s.size
-    others = np.array([np.prod(np.delete(s, i)) for i in range(k)])
-    # (u_iᵀ H_k v_i) for all k, i: H is (n, m, n), U[:, i] (m,), Vt[i] (n,)
-    projections = np.einsum("mi,kmn,in->ki", U, H, Vt)
-    return projections @ others
+    others = np.array([np.prod(np.delete(s, i)) for i in range(s.size)])
+    return singular_value_gradient(U, others, Vt, H, np.ones(J.shape[0]), np.ones(J.shape[1]), np.empty(H.shape[0]))
+
+
+@njit(cache=True)
+def singular_value_gradient(U: np.ndarray, df_ds: np.ndarray, Vt: np.ndarray, H: np.ndarray, row_scale: np.ndarray,
+                            column_scale: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """∂f/∂q_k = Σ_i (∂f/∂σ_i) ∂σ_i/∂q_k (method.md 8) into out (n,), returned, for a function f of the singular
+    values σ_i of J̃ = S J C, S = diag(row_scale) (r,) and C = diag(column_scale) (m,) constant:
+
+        ∂σ_i/∂q_k = u_iᵀ S H_k C v_i   (simple σ_i),   so   ∂f/∂q_k = ⟨S K C, H_k⟩,  K = Σ_i (∂f/∂σ_i) u_i v_iᵀ
+
+    from J̃'s thin SVD U (r, s), Vt (s, m), df_ds (s,) and the Hessian H (n, r, m) of J, H[k] = ∂J/∂q_k.
+    df_ds = ∏_{j≠i}σ_j gives ∂w/∂q of w = ∏σ_i (``manipulability_gradient``), 1/σ_i gives ∂log w/∂q = ⟨J̃⁺ᵀ, H̃_k⟩
+    (``ManipulabilityTask``). Compiled (numba); ``.py_func`` is the same code in Python."""
+    K = np.empty((U.shape[0], Vt.shape[1]))
+    for r in range(U.shape[0]):
+        for j in range(Vt.shape[1]):
+            x = 0.0
+            for i in range(df_ds.shape[0]):
+                x += U[r, i] * df_ds[i] * Vt[i, j]
+            K[r, j] = x * row_scale[r] * column_scale[j]
+    for k in range(H.shape[0]):
+        x = 0.0
+        for r in range(U.shape[0]):
+            for j in range(Vt.shape[1]):
+                x += K[r, j] * H[k, r, j]
+        out[k] = x
+    return out

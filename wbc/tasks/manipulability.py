@@ -9,8 +9,9 @@ the rotational ones scaled by κ_rot, method.md 2; 'translation': J_v, 3 rows) a
 weights of method.md 3 (identity unless ``set_joint_weights`` is called). ∏σ_i is √det(J̃J̃ᵀ) when the chain
 has at least as many joints as rows, and stays meaningful for a 5-joint arm with 6 rows (method.md 2).
 
-Jacobian (1, nv): −∂log w/∂q_k = −Σ_i u_iᵀH_k v_i/σ_i (method.md 8; the log form of
-``manipulability_gradient``) from the kinematic Hessian H_k; 0 when w ≥ w_t, so the row is then inactive and
+Jacobian (1, nv): −∂log w/∂q_k = −Σ_i u_iᵀH̃_k v_i/σ_i with H̃_k = S H_k W^{-1/2} (method.md 8;
+``wbc.analysis.manipulability.singular_value_gradient`` with ∂log w/∂σ_i = 1/σ_i) from the kinematic Hessian H_k
+(``wbc.analysis.hessian.ChainHessian``); 0 when w ≥ w_t, so the row is then inactive and
 the task only ever raises w. Why the logarithm: the row is scale-free (w of a 6×8 Jacobian spans decades) and
 the cost (log w_t − log w)² grows without bound at a singularity, so the task acts as a barrier (weight it
 accordingly: near a singularity its row dominates the QP). Below w = 1e-12 the error is frozen at
@@ -26,7 +27,7 @@ import math
 import numpy as np
 
 from wbc.analysis.hessian import ChainHessian
-from wbc.analysis.manipulability import singular_value_product
+from wbc.analysis.manipulability import singular_value_gradient, singular_value_product
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Task, finite_array, joint_weight_scale
@@ -62,8 +63,9 @@ class ManipulabilityTask(Task):
         self.nv = robot.nv
         self.chain_indices = robot.chain_indices(side, chain)
         self._rows = slice(0, 6 if rows == "full" else 3)
-        self._row_scale = np.array([1.0, 1.0, 1.0, kappa_rot, kappa_rot, kappa_rot])[self._rows, None]
+        self._row_scale = np.array([1.0, 1.0, 1.0, kappa_rot, kappa_rot, kappa_rot])[self._rows]  # S's diagonal
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
+        self._unit_scale = np.ones(self.chain_indices.size)  # W^{-1/2} for W = I
         self._hessian = ChainHessian(self.chain_indices, self.chain_indices, angular=rows == "full")
         self.set_target(target)
 
@@ -80,12 +82,12 @@ class ManipulabilityTask(Task):
 
     def manipulability(self, robot: RobotModel) -> float:
         """w = ∏σ_i(J̃) at the robot's configuration."""
-        J = robot.jacobian(self.frame)[self._rows, self.chain_indices] * self._row_scale
+        J = robot.jacobian(self.frame)[self._rows, self.chain_indices] * self._row_scale[:, None]
         return singular_value_product(J if self._scale is None else J * self._scale)
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         J_chain = robot.jacobian(self.frame)[:, self.chain_indices]
-        J = J_chain[self._rows] * self._row_scale
+        J = J_chain[self._rows] * self._row_scale[:, None]
         if self._scale is not None:
             J = J * self._scale
         U, s, Vt = np.linalg.svd(J, full_matrices=False)
@@ -95,12 +97,10 @@ class ManipulabilityTask(Task):
         if e <= 0.0:
             return np.zeros(1), jacobian
         if w > _W_FLOOR:  # below it the error is frozen and the row falls silent (no 1/w blow-up)
-            # ∂log w/∂q_k = Σ_i u_iᵀH_k v_i/σ_i = Σ K ∘ H_k with K = U Σ⁻¹ Vᵀ = J⁺ᵀ (method.md 8)
-            H = self._hessian(J_chain)[:, self._rows] * self._row_scale
-            if self._scale is not None:
-                H = H * self._scale
-            K = (U / s) @ Vt
-            jacobian[0, self.chain_indices] = -(H.reshape(H.shape[0], -1) @ K.ravel())
+            scale = self._unit_scale if self._scale is None else self._scale
+            gradient = singular_value_gradient(U, 1.0 / s, Vt, self._hessian(J_chain), self._row_scale, scale,
+                                               np.empty(self.chain_indices.size))
+            jacobian[0, self.chain_indices] = -gradient
         return np.array([e]), jacobian
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
