@@ -1,4 +1,5 @@
-"""Similarity index, major axis and its derivative, alignment error and elongation share (method.md 7-8)."""
+"""Similarity index, major axis and its derivative, alignment error and elongation share (method.md 7-8); the
+kernels against their Python code and the former NumPy formulas."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.analysis.test_hessian import _old_numpy_hessian
 from tests.conftest import central_difference, random_q
 from wbc.analysis.hessian import kinematic_hessian
 from wbc.analysis.similarity import (
@@ -197,3 +199,44 @@ def test_the_kernels_are_their_python_code_and_the_old_numpy_copy(seed, kind, ga
     for i, ours in enumerate((v1, dv1, e, grad[0], rho, grad[1])):
         np.testing.assert_allclose(ours, old[i], rtol=0, atol=1e-12 * conditioning * max(np.abs(old[i]).max(), 1.0))
     assert c == pytest.approx(abs(theta @ v1), abs=1e-15)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([1e-3, 0.02, 0.2]))
+def test_alignment_rows_are_their_python_code_and_the_old_numpy_assembly(seed, weighted, gap_floor):
+    """``alignment_rows`` compiled equals its Python code, and the former NumPy assembly (the translational Hessian
+    over the path, J_v and H_v scaled by W^{-1/2}, the former alignment formulas, the rows scaled and scattered) within
+    1e-12 as in the test above, on random Jacobians over random paths and chains."""
+    from wbc.analysis.similarity import alignment_rows
+
+    rng = np.random.default_rng(seed)
+    nv = int(rng.integers(4, 20))
+    path = np.sort(rng.choice(nv, size=int(rng.integers(3, nv + 1)), replace=False))
+    chain = np.sort(rng.choice(path, size=int(rng.integers(3, path.size + 1)), replace=False))
+    J = np.zeros((6, nv))
+    J[:, path] = rng.normal(size=(6, path.size)) * 10.0 ** rng.uniform(-2, 0)
+    scale = rng.uniform(0.2, 1.0, chain.size) if weighted else np.ones(chain.size)
+    theta = rng.normal(size=3)
+    theta /= np.linalg.norm(theta)
+    axis_scale, rho_scale = rng.uniform(0.0, 3.0, 2)
+    args = (J, path, np.searchsorted(path, chain), scale, theta, gap_floor, axis_scale, rho_scale)
+    rows, rows_py = np.empty((2, nv)), np.full((2, nv), np.nan)
+    ours = alignment_rows(*args, rows)
+    python = alignment_rows.py_func(*args, rows_py)
+    J_v = J[:3, chain] * scale
+    H_v = _old_numpy_hessian(J[:, path], path, chain, angular=False) * scale
+    _, _, e, de, rho, drho = _old_numpy_terms(J_v, H_v, theta, gap_floor)
+    old_rows = np.zeros((2, nv))
+    old_rows[0, path], old_rows[1, path] = axis_scale * de, rho_scale * drho
+    lam = np.linalg.eigvalsh(J_v @ J_v.T)[::-1]
+    conditioning = min(max(1.0, 1e-3 * lam[0] / max(lam[0] - lam[1], 1e-300)), 1e3)  # as in the test above
+
+    def close(x, reference):
+        reference = np.asarray(reference, dtype=float)
+        np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12 * conditioning * max(np.abs(reference).max(), 1.0))
+
+    close(rows, rows_py)
+    close(ours, python)
+    close(rows, old_rows)
+    close(ours[:2], (e, rho))
+    assert np.all(rows[:, np.setdiff1d(np.arange(nv), path)] == 0.0)

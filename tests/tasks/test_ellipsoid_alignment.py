@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.analysis.test_hessian import _old_numpy_hessian
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error
 from wbc.analysis.hessian import kinematic_hessian
@@ -118,7 +119,7 @@ def _old_objective(robot, task):
     p, cols = task.path_indices, task.chain_indices
     scale = np.ones(cols.size) if task._scale is None else task._scale
     J_v = J[:3, cols] * scale
-    H_v = kinematic_hessian(J[:, p])[:, :3, np.searchsorted(p, cols)] * scale
+    H_v = _old_numpy_hessian(J[:, p], p, cols, angular=False) * scale
     theta = task.direction
     lam, vec = np.linalg.eigh(J_v @ J_v.T)
     lam, vec = lam[::-1], vec[:, ::-1]

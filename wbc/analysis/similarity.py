@@ -3,7 +3,7 @@
 All quantities use the translational block J_v (3, n) of a LOCAL_WORLD_ALIGNED Jacobian and its
 Hessian H_v (n, 3, n) (rows 0:3 of ``kinematic_hessian``). A = J_v J_vᵀ with eigenpairs λ₁ ≥ λ₂ ≥ λ₃.
 The derivatives are computed once, by the kernels ``major_axis_jacobian`` and ``alignment_terms``, which the
-planner (``wbc.ik``) and ``EllipsoidAlignmentTask`` call too.
+planner (``wbc.ik``) calls too, and ``alignment_rows``, which forms ``EllipsoidAlignmentTask``'s rows with them.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from wbc.analysis.hessian import chain_hessian
 
 TIE_GAP = 1e-3  # method.md 7: λ₁ − λ₂ < TIE_GAP·λ₁ flags a sample whose major axis is arbitrary
 
@@ -162,6 +164,40 @@ def alignment_terms(J_v: np.ndarray, H_v: np.ndarray, theta: np.ndarray, gap_flo
                 d_num += theta[r] * dA[r, s] * theta[s]
         grad[1, k] = (d_num * trace - num * (dA[0, 0] + dA[1, 1] + dA[2, 2])) / (trace * trace)
     return 1.0 - c * c, num / trace, abs(c)
+
+
+@njit(cache=True)
+def alignment_rows(J: np.ndarray, path: np.ndarray, columns: np.ndarray, scale: np.ndarray, theta: np.ndarray,
+                   gap_floor: float, axis_scale: float, rho_scale: float, rows: np.ndarray
+                   ) -> tuple[float, float, float]:
+    """(e, ρ, |θ̂ᵀv₁|) of J̃_v = J_v C (``alignment_terms``, method.md 8) and the rows [axis_scale·∂e/∂q;
+    rho_scale·∂ρ/∂q] into rows (2, nv), 0 off the path, from the frame's LWA Jacobian J (6, nv):
+
+        J̃_v = J[0:3, path[columns]] C,   H̃_k = ∂J̃_v/∂q_path[k] = H_k C   (``chain_hessian`` over the path)
+
+    ``path`` (p,) are the ascending velocity indices of every joint that moves the frame (the differentiation
+    variables), ``columns`` (m,) the positions of the ellipsoid's joints among them, C = diag(scale) (m,) constant
+    (W^{-1/2}, ones for W = I) and θ̂ (3,) a unit vector. Compiled (numba); ``.py_func`` is the same code in
+    Python."""
+    p, m = path.shape[0], columns.shape[0]
+    J_path = np.empty((6, p))
+    for r in range(6):
+        for c in range(p):
+            J_path[r, c] = J[r, path[c]]
+    H_v = chain_hessian(J_path, columns, np.empty((p, 3, m)))
+    J_v = np.empty((3, m))
+    for r in range(3):
+        for c in range(m):
+            J_v[r, c] = J_path[r, columns[c]] * scale[c]
+            for k in range(p):
+                H_v[k, r, c] *= scale[c]
+    grad = np.empty((2, p))
+    e, rho, cosine = alignment_terms(J_v, H_v, theta, gap_floor, grad)
+    rows[:, :] = 0.0
+    for c in range(p):
+        rows[0, path[c]] = axis_scale * grad[0, c]
+        rows[1, path[c]] = rho_scale * grad[1, c]
+    return e, rho, cosine
 
 
 def major_axis_derivative(

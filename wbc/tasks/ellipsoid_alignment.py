@@ -10,9 +10,9 @@ With eigenpairs λ₁ ≥ λ₂ ≥ λ₃, v₁ signed so that θ̂ᵀv₁ ≥ 0
 
 Both rows are needed (method.md 8): e_axis alone is cheapest to satisfy by flattening the ellipsoid into a
 disc and its gradient vanishes when v₁ is 90° off; ρ is smooth at ties and rewards a needle along θ̂.
-Jacobian (2, nv), dimensionless per radian: ∂e_axis/∂q and ∂ρ/∂q from ``wbc.analysis.similarity.alignment_terms``
-on J̃_v and the scaled kinematic Hessian H̃_k = ∂J̃_v/∂q_k (``wbc.analysis.hessian.ChainHessian``; W is frozen for
-the step), with the eigen-gap floored at ``gap_floor``·λ₁.
+Jacobian (2, nv), dimensionless per radian: ∂e_axis/∂q and ∂ρ/∂q from ``wbc.analysis.similarity.alignment_rows``
+(``alignment_terms`` on J̃_v and the scaled kinematic Hessian H̃_k = ∂J̃_v/∂q_k, ``wbc.analysis.hessian.chain_hessian``;
+W is frozen for the step), with the eigen-gap floored at ``gap_floor``·λ₁.
 
 k runs over every joint that moves the hand (base, hip, arm), not only the chain: a hip or base-yaw joint
 outside the chain still rotates the ellipsoid in the world. The ρ row: with ``hold_elongation`` (default,
@@ -33,8 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wbc.analysis.hessian import ChainHessian
-from wbc.analysis.similarity import alignment_terms
+from wbc.analysis.similarity import alignment_rows
 from wbc.errors import InputError
 from wbc.robot import Chain, RobotModel
 from wbc.tasks.base import Objective, Task, finite_array, joint_weight_scale
@@ -87,8 +86,9 @@ class EllipsoidAlignmentTask(Task):
         self.path_indices = robot.chain_indices(side, Chain.BASE_HIP_ARM)
         if not np.isin(self.chain_indices, self.path_indices).all():
             raise InputError(f"{name}.chain = {chain!r}: must lie on the path to {self.frame}")
-        self._hessian = ChainHessian(self.path_indices, self.chain_indices, angular=False)  # (p, 3, m)
+        self._columns = np.searchsorted(self.path_indices, self.chain_indices)  # the chain's positions in the path
         self._scale: np.ndarray | None = None  # W^{-1/2} over the chain; None for W = I
+        self._unit_scale = np.ones(self.chain_indices.size)  # W^{-1/2} for W = I
         self.direction: np.ndarray | None = None
         self._weight_of: float | np.ndarray | None = None  # the weight ``_sw_floats`` (√W as floats) was taken from
 
@@ -121,18 +121,12 @@ class EllipsoidAlignmentTask(Task):
         robot's configuration; the ρ row is zero when inactive (ρ ≥ ρ_t without ``hold_elongation``)."""
         if self.direction is None:
             raise InputError(f"{self.name}.direction: not set (call set_direction)")
-        J = robot.jacobian(self.frame)
-        H_v = self._hessian(J[:, self.path_indices])
-        J_v = J[:3, self.chain_indices]
-        if self._scale is not None:
-            J_v *= self._scale
-            H_v *= self._scale
-        grad = np.empty((2, self.path_indices.size))
-        e, rho, c = alignment_terms(J_v, H_v, self.direction, self.gap_floor, grad)
+        rows = np.empty((2, self.nv))
+        e, rho, c = alignment_rows(robot.jacobian(self.frame), self.path_indices, self._columns,
+                                   self._unit_scale if self._scale is None else self._scale, self.direction,
+                                   self.gap_floor, axis_scale, rho_scale, rows)
         if not (self.hold_elongation or rho < self.rho_target):
-            rho_scale = 0.0
-        rows = np.zeros((2, self.nv))
-        rows[:, self.path_indices] = np.multiply(grad, ((axis_scale,), (rho_scale,)), out=grad)
+            rows[1] = 0.0
         return c, e, rho, rows
 
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
