@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.analysis.test_hessian import _old_numpy_hessian
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error
 from wbc.analysis.hessian import kinematic_hessian
@@ -95,7 +96,8 @@ def _old_error_and_jacobian(robot, task):
     jacobian = np.zeros((1, robot.nv))
     e = task.log_target - np.log(max(w, 1e-12))
     if e > 0.0 and w > 1e-12:
-        H = kinematic_hessian(J_chain)[:, task._rows] * row_scale * scale
+        H = _old_numpy_hessian(J_chain, task.chain_indices, task.chain_indices, angular=True)[:, task._rows]
+        H = H * row_scale * scale
         jacobian[0, task.chain_indices] = -(H.reshape(H.shape[0], -1) @ ((U / s) @ Vt).ravel())
     return np.array([max(e, 0.0)]), jacobian
 
