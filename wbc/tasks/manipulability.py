@@ -11,8 +11,8 @@ has at least as many joints as rows, and stays meaningful for a 5-joint arm with
 
 Jacobian (1, nv): −∂log w/∂q_k = −Σ_i u_iᵀH̃_k v_i/σ_i with H̃_k = S H_k W^{-1/2} (method.md 8;
 ``wbc.analysis.manipulability.singular_value_gradient`` with ∂log w/∂σ_i = 1/σ_i) from the kinematic Hessian H_k
-(``wbc.analysis.hessian.ChainHessian``); 0 when w ≥ w_t, so the row is then inactive and
-the task only ever raises w. Why the logarithm: the row is scale-free (w of a 6×8 Jacobian spans decades) and
+(``wbc.analysis.hessian.ChainHessian``); 0 when w ≥ w_t, so the row is then inactive and the task only ever
+raises w. Why the logarithm: the row is scale-free (w of a 6×8 Jacobian spans decades) and
 the cost (log w_t − log w)² grows without bound at a singularity, so the task acts as a barrier (weight it
 accordingly: near a singularity its row dominates the QP). Below w = 1e-12 the error is frozen at
 log(w_t/1e-12) and the row falls silent. Set w_t above what the robot can reach to keep pushing (``weight``
