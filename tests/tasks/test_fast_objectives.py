@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import generic_objective
 from wbc.errors import InputError
-from wbc.robot import RobotModel
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask
 
@@ -29,9 +27,9 @@ def test_pose_objectives_match_the_base_formula(robot, mode):
     robot.update(random_q(robot, rng))
     frame.set_target_from_configuration(robot)
     relative.set_target_from_configuration(robot)
-    k = frame._rows.stop - frame._rows.start
+    k = frame.weight.size  # the rows of the mode
     for weight, gain in ((None, None), (7.0, None), (7.0, 0.6), (np.linspace(1.0, 2.0, k), 0.6)):
-        for task in (frame, relative):  # set between evaluations: the cached √W-dependent rows must follow
+        for task in (frame, relative):  # set between evaluations: the terms follow
             if weight is not None:
                 task.weight = weight
             if gain is not None:
@@ -59,40 +57,6 @@ def test_alignment_and_posture_objectives_match_the_base_formula(robot, hold):
             fast, generic = task.compute_qp_objective(robot), generic_objective(task, robot)
             assert np.allclose(fast.H, generic.H, rtol=1e-12, atol=1e-14)
             assert np.allclose(fast.c, generic.c, rtol=1e-12, atol=1e-14)
-
-
-def test_frame_task_follows_updates_and_the_robot_it_is_given(robot):
-    """The frame task reads its placement through views taken once per robot data and frame: across updates,
-    across two robot models, after a change of frame and of the robot's data the term is the one a fresh task
-    gives."""
-    rng = np.random.default_rng(62)
-    other = RobotModel("humanoid15")
-    frame = _tasks(robot, "pose")[0]
-    target = pin.SE3(pin.exp3(rng.standard_normal(3)), rng.standard_normal(3))
-    for model in (robot, robot, other, robot, other):
-        model.update(random_q(model, rng))
-        fresh = _tasks(model, "pose")[0]
-        frame.set_target(target)
-        fresh.set_target(target)
-        ours, theirs = frame.compute_qp_objective(model), fresh.compute_qp_objective(model)
-        np.testing.assert_array_equal(ours.A, theirs.A)
-        np.testing.assert_array_equal(ours.r, theirs.r)
-        e, J = frame.compute_error_and_jacobian(model)
-        e_fresh, J_fresh = fresh.compute_error_and_jacobian(model)
-        np.testing.assert_array_equal(e, e_fresh)
-        np.testing.assert_array_equal(J, J_fresh)
-    # on the robot of the last evaluation: a frame reassigned after use, then a replaced data, are followed too
-    frame.frame = model.hand_frame("right")
-    weights = {"position_weight": [100.0, 50.0, 20.0], "orientation_weight": [1.0, 2.0, 3.0], "gain": 0.3,
-               "lm_damping": 0.1}
-    for replace_data in (False, True):
-        if replace_data:
-            model.data = model.model.createData()
-        model.update(random_q(model, rng))
-        fresh = FrameTask(model, "right", **weights)
-        fresh.set_target(target)
-        np.testing.assert_array_equal(frame.compute_qp_objective(model).A, fresh.compute_qp_objective(model).A)
-        np.testing.assert_array_equal(frame.compute_error(model), fresh.compute_error(model))
 
 
 @pytest.mark.parametrize("kind", [FrameTask, RelativeFrameTask])

@@ -68,8 +68,8 @@ def test_posture_term_follows_gain_and_weight_changes(robot):
 
 @pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda obj: pickle.loads(pickle.dumps(obj))])
 def test_copied_tasks_and_robot_give_the_terms_of_the_originals(robot, duplicate):
-    """A deep copy or a pickle of the tasks (with or without their robot) builds its buffers and placement views
-    afresh: the copy's terms are the original's, bit for bit, on the same configurations."""
+    """A deep copy or a pickle of the tasks (with or without their robot) gives the original's terms, bit for bit,
+    on the same configurations."""
     rng = np.random.default_rng(72)
     tasks = every_task(robot)
     robot.update(random_q(robot, rng))

@@ -12,7 +12,7 @@ from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error, worst_mink_mismatch
 from wbc.errors import InputError
 from wbc.tasks.base import saturate
-from wbc.tasks.frame import pose_target_rate
+from wbc.tasks.frame import POSE_ROWS, pose_target_rate
 from wbc.tasks.relative_frame import RelativeFrameTask
 
 
@@ -53,7 +53,7 @@ def _former_objective(task, robot):
                         pin.log3(R_err)))
     B = np.zeros((6, 6))
     B[:3, :3], B[3:, 3:] = R_left_world, J_log.T @ R_left_world
-    rows = task._rows
+    rows = POSE_ROWS[task.mode]
     sw = np.sqrt(np.broadcast_to(task.weight, (rows.stop - rows.start,)))
     sw_e = sw * e[rows]
     rate = None if task.twist_left_target is None else sw * pose_target_rate(J_log, task.twist_left_target, rows)

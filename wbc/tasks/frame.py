@@ -114,18 +114,13 @@ class PoseObjective:
     ``RelativeFrameTask``), J_e = L·J where L = blkdiag(I₃, Jlog₃(R_err)ᵀ) (module docstring). One 6×6 row
     transform B = √W·L and one product give the rows Ã = B J (k, nv) of
     the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
-    ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``):
-    the fewest NumPy calls per tick. The buffers belong to one task, so one instance per task.
+    ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``).
+    B belongs to one task, so one instance per task.
     """
 
     def __init__(self, rows: slice) -> None:
         self.rows = rows
         self._B = np.zeros((6, 6))  # off-diagonal blocks stay zero: position and rotation are decoupled
-        self._e = np.empty(6)
-        # views made once: each slice costs a NumPy call per tick
-        self._B_rows, self._B_R = self._B[rows], self._B[3:, 3:]
-        self._e_rows, self._e_p, self._e_R = self._e[rows], self._e[:3], self._e[3:]
-        self._position, self._orientation = rows.start == 0, rows.stop == 6
         self._weight: float | np.ndarray | None = None  # the task weight the weight-dependent members were set from
         self._gain: float | None = None  # the gain ``_gain_sw`` was set from
 
@@ -135,27 +130,24 @@ class PoseObjective:
         ``twist`` (6,) the target's twist in those axes, None at rest."""
         if task.weight is not self._weight or task.gain != self._gain:  # the weight or the gain was set
             self._set_weights(task)
-        if self._position:
-            np.subtract(p, p_target, out=self._e_p)
-            saturate(self._e_p, task.max_position_error)
-        if self._orientation:
+        rows, B = self.rows, self._B
+        J_log = None
+        if rows.start == 0:
+            e = saturate(p - p_target, task.max_position_error)
+        if rows.stop == 6:
             R_err = np.dot(R, R_target.T)
-            self._e_R[...] = pin.log3(R_err)
             J_log = pin.Jlog3(R_err)
-            np.multiply(self._sw_R, J_log.T, out=self._B_R)
+            np.multiply(self._sw_R, J_log.T, out=B[3:, 3:])
+            e = pin.log3(R_err) if rows.start == 3 else np.concatenate((e, pin.log3(R_err)))
         mu = 0.0
         if task.lm_damping > 0.0:
-            sw_e = self._sw * self._e_rows
+            sw_e = self._sw * e
             mu = task.lm_damping * float(np.dot(sw_e, sw_e))
         rate = None
         if twist is not None:
-            rate = self._sw * pose_target_rate(J_log if self._orientation else None, twist, self.rows)
+            rate = self._sw * pose_target_rate(J_log, twist, rows)
         # fresh arrays: the term stays valid after this task's next evaluation
-        return Objective.least_squares(np.dot(self._B_rows, J), self._gain_sw * self._e_rows, mu, rate)
-
-    def __reduce__(self) -> tuple[type[PoseObjective], tuple[slice]]:
-        # a copy or a pickle is a fresh instance: copied views would no longer view the copied buffers
-        return PoseObjective, (self.rows,)
+        return Objective.least_squares(np.dot(B[rows], J), self._gain_sw * e, mu, rate)
 
     def _set_weights(self, task: Task) -> None:
         """√W over the rows, the diagonal position block of B and gain·√W."""
@@ -225,8 +217,6 @@ class FrameTask(Task):
         self.R_world_target: np.ndarray | None = None
         self.twist_world_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, world axes; None: at rest
         self._objective = PoseObjective(self._rows)
-        self._pose_data: pin.Data | None = None  # the kinematics data and frame whose placement ``_R``, ``_p`` view
-        self._pose_frame: str | None = None
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
                    velocity: np.ndarray | None = None) -> None:
@@ -255,26 +245,11 @@ class FrameTask(Task):
         R = self.R_world_target if self.R_world_target is not None else np.eye(3)
         return self.p_world_target, R
 
-    def __getstate__(self) -> dict[str, object]:
-        # a copy or a pickle takes its pose views afresh: copied views are frozen arrays, not views of a robot
-        state = dict(self.__dict__, _pose_data=None)
-        state.pop("_R", None)
-        state.pop("_p", None)
-        return state
-
-    def _pose(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-        """(R_world_frame, p_world_frame) as views of ``robot.placement``, taken once per robot data and frame:
-        the placement is an element of ``robot.data``, so the views follow every update (reading them is free)."""
-        data = robot.data
-        if data is not self._pose_data or self.frame is not self._pose_frame:
-            T = robot.placement(self.frame)
-            self._R, self._p, self._pose_data, self._pose_frame = T.rotation, T.translation, data, self.frame
-        return self._R, self._p
-
     def compute_error_and_jacobian(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
         p_world_target, R_world_target = self._target()
-        R, p = self._pose(robot)
-        return pose_error_and_jacobian(R, p, robot.jacobian(self.frame), R_world_target, p_world_target, self._rows)
+        T = robot.placement(self.frame)
+        return pose_error_and_jacobian(T.rotation, T.translation, robot.jacobian(self.frame), R_world_target,
+                                       p_world_target, self._rows)
 
     def saturated_error(self, e: np.ndarray) -> np.ndarray:
         return saturated_pose_error(e, self._rows, self.max_position_error)
@@ -283,16 +258,16 @@ class FrameTask(Task):
         if self.twist_world_target is None:
             return None
         R_world_target = self._target()[1]
-        J_log = pin.Jlog3(self._pose(robot)[0] @ R_world_target.T) if self._rows.stop == 6 else None
+        J_log = pin.Jlog3(robot.placement(self.frame).rotation @ R_world_target.T) if self._rows.stop == 6 else None
         return pose_target_rate(J_log, self.twist_world_target, self._rows)
 
     def compute_qp_objective(self, robot: RobotModel) -> Objective:
         p_world_target, R_world_target = self.p_world_target, self.R_world_target
         if p_world_target is None or R_world_target is None:  # not set, or a position target without rotation
             p_world_target, R_world_target = self._target()
-        R, p = self._pose(robot)
-        return self._objective(self, R, p, robot.jacobian(self.frame), R_world_target, p_world_target,
-                               twist=self.twist_world_target)
+        T = robot.placement(self.frame)
+        return self._objective(self, T.rotation, T.translation, robot.jacobian(self.frame), R_world_target,
+                               p_world_target, twist=self.twist_world_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
