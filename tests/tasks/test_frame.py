@@ -11,7 +11,7 @@ import pytest
 from tests.conftest import random_q
 from tests.tasks.helpers import descend, fd_jacobian_error, generic_objective, worst_mink_mismatch
 from wbc.errors import InputError
-from wbc.tasks.frame import FrameTask
+from wbc.tasks.frame import POSE_ROWS, FrameTask, weighted_pose_rows
 
 
 def _random_target(robot, rng) -> pin.SE3:
@@ -117,3 +117,32 @@ def test_bad_inputs_name_the_field(robot):
         FrameTask(robot, "left", mode="twist")
     with pytest.raises(InputError, match="gain"):
         FrameTask(robot, "left", gain=2.0)
+
+
+@pytest.mark.parametrize("mode", ["pose", "position", "orientation"])
+def test_weighted_pose_rows_is_the_row_transform_of_the_error_and_jacobian(mode):
+    """The kernel gives √W L J, gain·√W e and ‖√W e‖² with L = blkdiag(I₃, Jlog₃ᵀ) over the mode's rows, the compiled
+    and the Python code alike; the inputs of the rows a mode lacks are not read (NaN here)."""
+    rng = np.random.default_rng(6)
+    rows = POSE_ROWS[mode]
+    k = rows.stop - rows.start
+    for _ in range(20):
+        J = rng.standard_normal((6, 18))
+        J_log = pin.Jlog3(pin.exp3(rng.standard_normal(3)))
+        e = rng.standard_normal(6)
+        sw, gain = rng.uniform(0.0, 3.0, k), rng.uniform()
+        L = np.eye(6)
+        L[3:, 3:] = J_log.T
+        if rows.start == 3:
+            e[:3] = np.nan
+        if rows.stop == 3:
+            e[3:], J_log = np.nan, np.full((3, 3), np.nan)
+        args = (J, J_log, e[:3], e[3:], sw, gain, rows.start, rows.stop)
+        A, r, squared = weighted_pose_rows(*args)
+        np.testing.assert_allclose(A, sw[:, None] * (L @ J)[rows], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r, gain * sw * e[rows], rtol=0, atol=1e-15)
+        assert abs(squared - float(np.sum((sw * e[rows]) ** 2))) < 1e-12
+        A_py, r_py, squared_py = weighted_pose_rows.py_func(*args)
+        np.testing.assert_allclose(A_py, A, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(r_py, r)
+        assert abs(squared_py - squared) < 1e-15

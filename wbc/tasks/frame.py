@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from wbc.errors import InputError
 from wbc.robot import RobotModel
@@ -78,26 +79,62 @@ def check_twist(value: object, field: str) -> np.ndarray:
 
 def pose_target_rate(J_log: np.ndarray | None, twist: np.ndarray, rows: slice) -> np.ndarray:
     """ṙ (k,) over ``rows`` of a target moving with ``twist`` (6,) [v*; ω*] in the error's axes (module
-    docstring); ``J_log`` (3, 3) = Jlog₃(R_err), None when the rows have no rotation."""
+    docstring); ``J_log`` (3, 3) = Jlog₃(R_err), unused (None will do) when the rows have no rotation."""
     if rows.stop == 3:
         return twist[:3].copy()
     r_R = np.dot(J_log, twist[3:])
     return r_R if rows.start == 3 else np.concatenate((twist[:3], r_R))
 
 
+@njit(cache=True)
+def weighted_pose_rows(J: np.ndarray, J_log: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, sw: np.ndarray,
+                       gain: float, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rows start:stop (0:6, 0:3 or 3:6) of the pose error e = [e_p; e_R] and its Jacobian J_e = L·J, L =
+    blkdiag(I₃, Jlog₃(R_err)ᵀ) (module docstring), weighted: (√W J_e (k, nv), gain·√W e (k,), ‖√W e‖²).
+
+    J (6, nv): rows [v; ω] in the error's axes; J_log (3, 3) = Jlog₃(R_err); e_p, e_R (3,) m and rad; sw (k,) = √W.
+    A mode reads only its rows' inputs: the others may be any arrays of their shapes. Compiled (numba): one pass
+    over the columns, no row transform and no (6, nv) temporaries; ``.py_func`` is the same code in Python."""
+    k = stop - start
+    A = np.empty((k, J.shape[1]))
+    r = np.empty(k)
+    squared = 0.0
+    for i in range(k):
+        row = start + i
+        e = e_p[row] if row < 3 else e_R[row - 3]
+        r[i] = gain * sw[i] * e
+        sw_e = sw[i] * e
+        squared += sw_e * sw_e
+        if row < 3:
+            for j in range(J.shape[1]):
+                A[i, j] = sw[i] * J[row, j]
+        else:  # column row − 3 of Jlog₃, scaled: row row − 3 of √W Jlog₃ᵀ
+            b0, b1, b2 = sw[i] * J_log[0, row - 3], sw[i] * J_log[1, row - 3], sw[i] * J_log[2, row - 3]
+            for j in range(J.shape[1]):
+                A[i, j] = b0 * J[3, j] + b1 * J[4, j] + b2 * J[5, j]
+    return A, r, squared
+
+
+# J_log and e_R of a mode without rotation rows, which ``weighted_pose_rows`` does not read
+_NO_ROTATION = np.zeros((3, 3))
+
+
+def rotation_error(R: np.ndarray, R_target: np.ndarray, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+    """(Jlog₃(R_err) (3, 3), e_R = log₃(R_err) (3,)) with R_err = R R_targetᵀ; for ``rows`` without rotation,
+    stand-ins of those shapes that ``weighted_pose_rows`` does not read."""
+    if rows.stop == 3:
+        return _NO_ROTATION, _NO_ROTATION[0]
+    R_err = np.dot(R, R_target.T)
+    return pin.Jlog3(R_err), pin.log3(R_err)
+
+
 def pose_error_and_jacobian(R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
                             p_target: np.ndarray, rows: slice) -> tuple[np.ndarray, np.ndarray]:
-    """The decoupled pose error of the module docstring and its Jacobian, in the axes of ``J`` (6, nv)."""
-    if rows.start == 3:
-        e_p, J_p = np.empty(0), np.empty((0, J.shape[1]))
-    else:
-        e_p, J_p = p - p_target, J[:3]
-    if rows.stop == 3:
-        return e_p, J_p.copy()
-    R_err = R @ R_target.T
-    e_R = pin.log3(R_err)
-    J_R = pin.Jlog3(R_err).T @ J[3:]
-    return np.concatenate((e_p, e_R)), np.concatenate((J_p, J_R))
+    """The decoupled pose error (k,) of the module docstring and its Jacobian (k, nv), in the axes of ``J`` (6, nv)."""
+    J_log, e_R = rotation_error(R, R_target, rows)
+    J_e, e, _ = weighted_pose_rows(J, J_log, p - p_target, e_R, np.ones(rows.stop - rows.start), 1.0, rows.start,
+                                   rows.stop)
+    return e, J_e
 
 
 def saturated_pose_error(e: np.ndarray, rows: slice, limit: float) -> np.ndarray:
@@ -107,57 +144,24 @@ def saturated_pose_error(e: np.ndarray, rows: slice, limit: float) -> np.ndarray
     return e
 
 
-class PoseObjective:
-    """The QP term ‖√W (J_e Δq + gain·e − dt·ṙ)‖² + μ‖Δq‖² of the decoupled pose error, built without forming J_e.
+def pose_objective(task: Task, rows: slice, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
+                   p_target: np.ndarray, twist: np.ndarray | None) -> Objective:
+    """The QP term ‖√W (J_e Δq + gain·e − dt·ṙ)‖² + μ‖Δq‖² of ``task``'s decoupled pose error over ``rows``.
 
-    With J (6, nv) the Jacobian of the pose in the error's axes (LWA for ``FrameTask``, J_rel for
-    ``RelativeFrameTask``), J_e = L·J where L = blkdiag(I₃, Jlog₃(R_err)ᵀ) (module docstring). One 6×6 row
-    transform B = √W·L and one product give the rows Ã = B J (k, nv) of
-    the least-squares ``Objective`` (residual gain·√W e, the position error saturated at the task's
-    ``max_position_error``, ``wbc.tasks.base.saturate``; rate √W ṙ of a target twist, ``pose_target_rate``).
-    B belongs to one task, so one instance per task.
+    The pose (R (3, 3), p (3,)) against (R_target, p_target), J (6, nv) rows [v; ω] in the error's axes (LWA for
+    ``FrameTask``, J_rel for ``RelativeFrameTask``), ``twist`` (6,) the target's twist in those axes, None at
+    rest. The least-squares ``Objective`` of ``weighted_pose_rows``, its position error saturated at the task's
+    ``max_position_error`` (``wbc.tasks.base.saturate``); rate √W ṙ of a target twist (``pose_target_rate``).
     """
-
-    def __init__(self, rows: slice) -> None:
-        self.rows = rows
-        self._B = np.zeros((6, 6))  # off-diagonal blocks stay zero: position and rotation are decoupled
-        self._weight: float | np.ndarray | None = None  # the task weight the weight-dependent members were set from
-        self._gain: float | None = None  # the gain ``_gain_sw`` was set from
-
-    def __call__(self, task: Task, R: np.ndarray, p: np.ndarray, J: np.ndarray, R_target: np.ndarray,
-                 p_target: np.ndarray, twist: np.ndarray | None = None) -> Objective:
-        """The term for the pose (R, p) against (R_target, p_target), J (6, nv) rows [v; ω] in the error's axes;
-        ``twist`` (6,) the target's twist in those axes, None at rest."""
-        if task.weight is not self._weight or task.gain != self._gain:  # the weight or the gain was set
-            self._set_weights(task)
-        rows, B = self.rows, self._B
-        J_log = None
-        if rows.start == 0:
-            e = saturate(p - p_target, task.max_position_error)
-        if rows.stop == 6:
-            R_err = np.dot(R, R_target.T)
-            J_log = pin.Jlog3(R_err)
-            np.multiply(self._sw_R, J_log.T, out=B[3:, 3:])
-            e = pin.log3(R_err) if rows.start == 3 else np.concatenate((e, pin.log3(R_err)))
-        mu = 0.0
-        if task.lm_damping > 0.0:
-            sw_e = self._sw * e
-            mu = task.lm_damping * float(np.dot(sw_e, sw_e))
-        rate = None
-        if twist is not None:
-            rate = self._sw * pose_target_rate(J_log, twist, rows)
-        # fresh arrays: the term stays valid after this task's next evaluation
-        return Objective.least_squares(np.dot(B[rows], J), self._gain_sw * e, mu, rate)
-
-    def _set_weights(self, task: Task) -> None:
-        """√W over the rows, the diagonal position block of B and gain·√W."""
-        rows = self.rows
-        sw = task.row_sqrt_weights(rows.stop - rows.start)
-        sw_col = np.zeros((6, 1))
-        sw_col[rows, 0] = sw
-        self._sw_R = sw_col[3:]
-        self._B[:3, :3] = np.diag(sw_col[:3, 0])
-        self._sw, self._weight, self._gain, self._gain_sw = sw, task.weight, task.gain, task.gain * sw
+    J_log, e_R = rotation_error(R, R_target, rows)
+    e_p = p - p_target
+    if rows.start == 0:
+        saturate(e_p, task.max_position_error)
+    sw = task.row_sqrt_weights(rows.stop - rows.start)
+    A, r, squared = weighted_pose_rows(J, J_log, e_p, e_R, sw, task.gain, rows.start, rows.stop)
+    mu = task.lm_damping * squared if task.lm_damping > 0.0 else 0.0
+    rate = None if twist is None else sw * pose_target_rate(J_log, twist, rows)
+    return Objective.least_squares(A, r, mu, rate)
 
 
 def pose_rows(robot: RobotModel, name: str, mode: str, frames: dict[str, str]) -> slice:
@@ -216,7 +220,6 @@ class FrameTask(Task):
         self.p_world_target: np.ndarray | None = None
         self.R_world_target: np.ndarray | None = None
         self.twist_world_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, world axes; None: at rest
-        self._objective = PoseObjective(self._rows)
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
                    velocity: np.ndarray | None = None) -> None:
@@ -266,8 +269,8 @@ class FrameTask(Task):
         if p_world_target is None or R_world_target is None:  # not set, or a position target without rotation
             p_world_target, R_world_target = self._target()
         T = robot.placement(self.frame)
-        return self._objective(self, T.rotation, T.translation, robot.jacobian(self.frame), R_world_target,
-                               p_world_target, twist=self.twist_world_target)
+        return pose_objective(self, self._rows, T.rotation, T.translation, robot.jacobian(self.frame), R_world_target,
+                              p_world_target, twist=self.twist_world_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]

@@ -30,10 +30,10 @@ from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks.base import MAX_POSITION_ERROR, Objective, Task, check_limit
 from wbc.tasks.frame import (
-    PoseObjective,
     check_target,
     check_twist,
     pose_error_and_jacobian,
+    pose_objective,
     pose_rows,
     pose_target_rate,
     row_weights,
@@ -67,7 +67,6 @@ class RelativeFrameTask(Task):
         self.p_left_target: np.ndarray | None = None
         self.R_left_target: np.ndarray | None = None
         self.twist_left_target: np.ndarray | None = None  # (6,) [v; ω] m/s, rad/s, root axes; None: at rest
-        self._objective = PoseObjective(self._rows)
 
     def set_target(self, target: pin.SE3 | np.ndarray, rotation: np.ndarray | None = None,
                    velocity: np.ndarray | None = None) -> None:
@@ -130,8 +129,8 @@ class RelativeFrameTask(Task):
         if R_left_target is None or self.p_left_target is None:  # not set, or a position target without rotation
             R_left_target = self._check_target()
         T_left_right, J_rel = self._relative(robot)
-        return self._objective(self, T_left_right.rotation, T_left_right.translation, J_rel, R_left_target,
-                               self.p_left_target, twist=self.twist_left_target)
+        return pose_objective(self, self._rows, T_left_right.rotation, T_left_right.translation, J_rel, R_left_target,
+                              self.p_left_target, twist=self.twist_left_target)
 
     def compute_error(self, robot: RobotModel) -> np.ndarray:
         return self.compute_error_and_jacobian(robot)[0]
