@@ -394,8 +394,7 @@ class Controller:
         step_cmd = dq_cmd * self.dt
         for con in self.constraints:
             con.observe(step_cmd)
-        # Positional (t, q, dq, wheel_speeds, braking): keywords cost a dataclass __init__ ~0.3 us more.
-        return Command(_finite_time(t) + self.dt, q_cmd, dq_cmd, wheels, braking)
+        return Command(t=_finite_time(t) + self.dt, q=q_cmd, dq=dq_cmd, wheel_speeds=wheels, braking=braking)
 
     @property
     def _guards(self) -> list[Constraint]:
