@@ -218,7 +218,7 @@ class Controller:
         self.dt = self.config.dt
         nv = robot.nv
         base = robot.group_indices.get("base")
-        # Python ints: unpacking an index array and indexing with its numpy ints costs ~1 us per tick.
+        # Python ints: unpacking an index array and indexing with its numpy ints is slower every tick.
         self._base = tuple(int(i) for i in base) if base is not None and base.size == 3 else None
         joints = np.setdiff1d(np.arange(nv), base) if self._base is not None else np.arange(nv)
         # The arm, hip and neck joints: a slice when contiguous (views instead of fancy-index copies).
@@ -329,7 +329,7 @@ class Controller:
                     self._diagnose(diagnostics, q, result.x)
                 except Exception as exc:  # the command stands: diagnostics never brake the robot
                     diagnostics["diagnostics_error"] = f"{type(exc).__name__}: {exc}"
-        # A dict literal: ~0.2 us cheaper than update() with keywords.
+        # A dict literal: cheaper than update() with keywords.
         diagnostics |= {"ok": not command.braking, "ticks": self.ticks, "failures": self.failures,
                         "relaxed": self.relaxed, "held": self.held, "floored": self.floored, "guarded": self.guarded,
                         "tick_time_us": 1e6 * (time.perf_counter() - start)}
