@@ -19,7 +19,7 @@ import pytest
 from wbc.backends.hardware import HardwareConfig
 from wbc.cli import main
 from wbc.constraints.obstacles import ObstacleConstraint
-from wbc.controller import ControllerConfig
+from wbc.controller_config import ControllerConfig
 from wbc.errors import ConfigError, InputError
 from wbc.obstacles import load_obstacles
 from wbc.robot import RobotDescription, RobotModel

@@ -9,7 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import random_q
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.differential_drive import base_speed_limits, lateral_row, wheel_speeds
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel

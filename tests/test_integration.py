@@ -9,7 +9,8 @@ import numpy as np
 from wbc.backends import make_backend
 from wbc.backends.emulator import ServoEmulator
 from wbc.backends.hardware import HardwareConfig
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.logs import read_log
 from wbc.loop import LoopConfig, run_loop
 from wbc.robot import RobotModel

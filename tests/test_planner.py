@@ -9,7 +9,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from wbc.controller import ObstacleConfig
+from wbc.controller_config import ObstacleConfig
 from wbc.errors import ConfigError
 from wbc.ik import HandProblem
 from wbc.paths import spline_path

@@ -25,7 +25,8 @@ import json
 import time
 start = time.perf_counter()
 import numpy as np
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.obstacles import load_obstacles
 from wbc.scene import Scene
 from wbc.robot import RobotModel

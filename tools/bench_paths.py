@@ -30,7 +30,7 @@ import numpy as np
 
 from wbc.backends.mujoco_sim import MujocoBackend
 from wbc.ceiling import static_ceiling
-from wbc.controller import ObstacleConfig
+from wbc.controller_config import ObstacleConfig
 from wbc.ik import HandProblem
 from wbc.obstacles import load_obstacles
 from wbc.paths import PathSamples, check_reachable, polyline_path, random_path, spline_path

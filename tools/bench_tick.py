@@ -71,7 +71,8 @@ import pink
 import pinocchio as pin
 
 from wbc.constraints import Constraint, JointLimitConstraint, NonHolonomicBase, ObstacleConstraint, VelocityLimit
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.obstacles import Obstacle, load_obstacles
 from wbc.robot import RobotModel
 from wbc.scene import Scene

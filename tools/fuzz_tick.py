@@ -55,7 +55,8 @@ if str(ROOT) not in sys.path:  # run as a script: the worktree's package, not an
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wbc.controller import Controller, ControllerConfig, standard_constraints  # noqa: E402
+from wbc.controller import Controller  # noqa: E402
+from wbc.controller_config import ControllerConfig, standard_constraints  # noqa: E402
 from wbc.differential_drive import lateral_row, wheel_speeds  # noqa: E402
 from wbc.errors import InputError  # noqa: E402
 from wbc.obstacles import SHAPES, Obstacle, load_obstacles  # noqa: E402

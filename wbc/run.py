@@ -39,7 +39,8 @@ import numpy as np
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.backends.open import open_backend
-from wbc.controller import Controller, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import standard_constraints
 from wbc.errors import ConfigError, InputError
 from wbc.ik import HandProblem
 from wbc.loop import LoopConfig, LoopResult, run_loop

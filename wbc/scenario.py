@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from wbc.controller import ControllerConfig
+from wbc.controller_config import ControllerConfig
 from wbc.errors import ConfigError, InputError
 from wbc.fields import Fields, dataclass_from_mapping, numbers_of, parse_json, parse_toml, read_text, shown
 from wbc.obstacles import Obstacle, load_obstacles, parse_obstacle, parse_obstacles

@@ -30,7 +30,8 @@ import numpy as np
 
 from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.backends.backend import Backend
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.errors import InputError
 from wbc.fields import integer, number
 from wbc.paths import PathSamples

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from wbc.analysis.similarity import major_axis, similarity_index
-from wbc.controller import Controller, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import standard_constraints
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask
 from wbc.tasks.ellipsoid_alignment import EllipsoidAlignmentTask

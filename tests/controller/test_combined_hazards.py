@@ -19,7 +19,8 @@ import pytest
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.differential_drive import base_speed_limits, lateral_row
 from wbc.errors import InputError
 from wbc.obstacles import load_obstacles

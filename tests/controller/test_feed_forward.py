@@ -9,7 +9,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from wbc.controller import Controller, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import standard_constraints
 from wbc.robot import RobotModel
 from wbc.state import RobotState
 from wbc.tasks import DampingTask, FrameTask, PostureTask

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 from wbc.state import RobotState

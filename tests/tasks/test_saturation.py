@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from tests.tasks.helpers import generic_objective
-from wbc.controller import Controller, ControllerConfig, standard_constraints
+from wbc.controller import Controller
+from wbc.controller_config import ControllerConfig, standard_constraints
 from wbc.errors import InputError
 from wbc.state import RobotState
 from wbc.tasks import FrameTask, PostureTask, RelativeFrameTask
