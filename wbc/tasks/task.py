@@ -37,8 +37,8 @@ class Objective:
     """A task's term ½ ΔqᵀHΔq + cᵀΔq of the QP objective, H (nv, nv) symmetric PSD and c (nv,).
 
     ``Objective(H, c)`` is the dense form (mink's ``Objective``); a user-written task may always return it.
-    The built-in tasks return one of two factored forms instead, which ``QP.build`` sums with a few NumPy
-    calls for all tasks together rather than a few per task (each call costs ~1 us at this size):
+    The built-in tasks return one of two factored forms instead, which ``QP.build`` sums for all tasks together
+    (one stacked product rather than a dense H per task):
 
     - ``Objective.least_squares(A, r, mu, rate)``: ½‖AΔq + r − dt·rate‖² + ½μ‖Δq‖² less its constant, i.e.
       H = AᵀA + μI and linear term Aᵀ(r − dt·rate), with rows A (k, nv), residual r (k,) (the gain part
