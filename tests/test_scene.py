@@ -5,18 +5,18 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from types import SimpleNamespace
 
 import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from wbc import scene as scene_module
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, load_obstacles
 from wbc.robot import RobotModel
-from wbc.scene import DistanceQuery, Scene, _contact_views
+from wbc.scene import DistanceQuery, Scene, contact_rows
 
 TABLE = Path(__file__).resolve().parents[1] / "scenarios" / "obstacles" / "table.toml"
 # The left hand's collision capsule in its body frame (humanoid15.xml).
@@ -176,25 +176,18 @@ def test_far_pairs_are_left_out(robot):
     assert query.jacobian.shape == (len(scene.pairs), robot.nv) and np.all(query.distance == np.inf)
 
 
-def test_contact_views_follow_mujoco_from_a_first_query_without_contacts(robot):
-    """The views of MuJoCo's contact array are built on the first query with contacts (a query without any
-    comes first here) and read what the bindings' contact fields hold, query after query."""
+def test_queries_follow_mujoco_from_a_first_query_without_contacts(robot):
+    """A query without contacts first, then the hand within the cutoff and through the ball, the forearm
+    nearing: each query is the pair's own mj_geomDistance."""
     ball = Obstacle("ball", "sphere", np.array([0.62, 0.196, 1.006]), np.array([0.03]))  # 0.18 m from the hand
     scene = Scene(robot, [ball], self_collision=False, cutoff=0.15)
-    assert scene.query(robot.q_home).active.size == 0 and scene._contact_values is None
+    assert scene.query(robot.q_home).active.size == 0
     m, d, fromto = scene.model, mujoco.MjData(scene.model), np.zeros(6)
     k = scene.pairs.index(("left_hand", "ball"))
-    for x in np.linspace(0.05, 0.3, 11):  # the hand within the cutoff, then through the ball, the forearm nearing
+    for x in np.linspace(0.05, 0.3, 11):
         q = robot.q_home.copy()
         q[0] = x
         query = scene.query(q)
-        contact, n = scene._collision_data.contact, scene._collision_data.ncon
-        assert n > 0
-        np.testing.assert_array_equal(scene._contact_values[:n, 0], contact.dist)
-        np.testing.assert_array_equal(scene._contact_values[:n, 1:4], contact.pos)
-        np.testing.assert_array_equal(scene._contact_values[:n, 4:], contact.frame)
-        np.testing.assert_array_equal(scene._contact_geoms[:n], contact.geom)
-        assert scene._collision_data.parena == n * scene._contact_bytes  # the arena holds the contacts alone
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         exact = mujoco.mj_geomDistance(m, d, int(scene._geom_a[k]), int(scene._geom_b[k]), scene.cutoff, fromto)
@@ -245,33 +238,6 @@ def test_a_pair_with_several_contacts_keeps_its_nearest(robot):
     assert {1, 2, 4} <= lengths and ties > 0  # runs of several lengths in one query: padded rows
 
 
-def test_contact_layouts_forgotten_when_full(robot, monkeypatch):
-    """A scene keeps at most ``_LAYOUTS`` contact layouts; past that it starts over, with the same results."""
-    monkeypatch.setattr(scene_module, "_LAYOUTS", 2)
-    scene = Scene(robot, [*EVERY_SHAPE, STEP])
-    rng = np.random.default_rng(9)
-    for _ in range(30):
-        query = scene.query(random_q(robot, rng))
-        assert len(scene._layouts) <= 2
-        codes, kept = kept_contacts(scene)
-        np.testing.assert_array_equal(query.active, np.array(codes) % len(scene.pairs))
-        np.testing.assert_array_equal(query.active_distance, scene._collision_data.contact.dist[kept])
-
-
-def test_stale_contact_views_are_rebuilt(robot):
-    """Views that no longer show MuJoCo's contacts (as if it had moved them, so that the arena no longer holds
-    the contacts alone) are detected and rebuilt: the query still returns the bindings' contacts."""
-    scene = Scene(robot, load_obstacles(TABLE))
-    robot.update(robot.q_home)
-    fresh = scene.query_current()
-    scene._contact_values = np.full_like(scene._contact_values, 7.0)
-    scene._contact_bytes += 8
-    again = scene.query_current()
-    np.testing.assert_array_equal(again.active, fresh.active)
-    np.testing.assert_array_equal(again.active_distance, fresh.active_distance)
-    np.testing.assert_array_equal(again.active_jacobian, fresh.active_jacobian)
-
-
 def test_queries_built_without_init_equal_the_constructors(robot):
     """``DistanceQuery._of`` (the queries' own constructor) sets the dataclass's fields, no more, no fewer: a
     query and its copy through ``__init__`` agree in every field and every derived array."""
@@ -282,7 +248,7 @@ def test_queries_built_without_init_equal_the_constructors(robot):
         fields = {f.name: getattr(query, f.name) for f in dataclasses.fields(DistanceQuery)}
         assert vars(query).keys() == fields.keys()
         copy = DistanceQuery(**fields)
-        for name in ("active_normal", "active_points", "distance", "witness_a", "witness_b", "normal", "jacobian"):
+        for name in ("distance", "witness_a", "witness_b", "normal", "jacobian"):
             np.testing.assert_array_equal(getattr(query, name), getattr(copy, name))
         assert query.nearest() == copy.nearest()
     empty = Scene(robot, [Obstacle("far", "sphere", np.array([5.0, 0.0, 1.0]), np.array([0.1]))],
@@ -290,13 +256,120 @@ def test_queries_built_without_init_equal_the_constructors(robot):
     assert vars(empty).keys() == fields.keys() and empty.active.size == 0
 
 
-def test_contact_views_reject_a_foreign_contact_layout():
-    """``_contact_views`` reads dist, pos and frame as one block of 13 numbers: another layout is an error."""
-    block = np.zeros((2, 20))
-    contact = SimpleNamespace(dist=block[:, 0], pos=block[:, 1:4], frame=block[:, 5:14],
-                              geom=np.zeros((2, 2), dtype=np.int32))
-    with pytest.raises(RuntimeError, match="mjContact layout"):
-        _contact_views(SimpleNamespace(contact=contact, narena=block.nbytes))
+# The former query's row assembly (before contact_rows), the reference of the kernel: the contacts' [dist; pos;
+# frame] by columns, each pair's nearest contact gathered through padded runs, the Jacobian as two products
+# X ᵀ(L J) with X = [n; p ⊗ n] and L = blkdiag(I₃, E), E the Levi-Civita rows of p × n.
+_POINT_ROWS = np.zeros((12, 6))
+_POINT_ROWS[:3, :3] = np.eye(3)
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _POINT_ROWS[3 + 3 * _j + _k, 3 + _i], _POINT_ROWS[3 + 3 * _k + _j, 3 + _i] = 1.0, -1.0
+_X_ROWS = np.concatenate((np.arange(4, 7), 1 + np.repeat(np.arange(3), 3)))
+_N_ROWS = np.tile(np.arange(4, 7), 3)
+
+
+def former_rows(scene: Scene, dist, pos, frame, geom, J):
+    """(active, distance, points, normal, jacobian) of the contacts as the former ``Scene.query_current``."""
+    P = len(scene.pairs)
+    values = np.column_stack((dist, pos, frame)).T
+    code = scene._code_of[geom[:, 0], geom[:, 1]]
+    start = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1])))
+    if start.size == code.size:
+        C = values.copy()
+    else:
+        length = np.diff(start, append=code.size)
+        by_code = np.argsort(code[start])
+        start, length = start[by_code], length[by_code]
+        width = int(length.max())
+        runs = start[:, None] + np.minimum(np.arange(width), length[:, None] - 1)
+        code = code[start]
+        nearest = values[0].take(runs).argmin(axis=1) + width * np.arange(code.size)
+        C = values.take(runs.take(nearest), axis=1)
+    support = np.concatenate((scene._support, -scene._support)).take(code, axis=0)
+    X = C.take(_X_ROWS, axis=0)
+    X[3:] *= C.take(_N_ROWS, axis=0)
+    jacobian = X.T.dot(_POINT_ROWS.dot(J)) * support
+    normal = np.multiply(C[4:7].T, np.where(code < P, 1.0, -1.0)[:, None], order="C")
+    half = normal * (0.5 * C[0][:, None])
+    points = np.hstack((C[1:4].T - half, C[1:4].T + half))
+    return np.tile(np.arange(P), 2)[code], C[0], points, normal, jacobian
+
+
+def kernel_rows(kernel, scene: Scene, dist, pos, frame, geom, J):
+    n = dist.size
+    out = (np.full(n, -1, dtype=np.int64), np.full(n, np.nan), np.full((n, 6), np.nan), np.full((n, 3), np.nan),
+           np.full((n, J.shape[1]), np.nan))
+    k = kernel(dist, pos, frame, geom, scene._code_of, scene._support, J, *out)
+    return tuple(o[:k] for o in out)
+
+
+def assert_rows_equal(ours, former):
+    """Every field equal (NaN where the former has NaN), the Jacobian within 1e-12 (its summation order)."""
+    for name, a, b in zip(("active", "distance", "points", "normal"), ours[:4], former[:4], strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_allclose(ours[4], former[4], rtol=0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def shape_scene(robot) -> Scene:
+    return Scene(robot, [*EVERY_SHAPE, STEP])
+
+
+def test_the_query_is_the_former_query(robot, shape_scene):
+    """Along random poses and base moves by the step (several contacts per pair, ties), the query's rows are
+    the former assembly's on MuJoCo's own contacts: same pairs, order and values, the Jacobian within 1e-12."""
+    rng = np.random.default_rng(21)
+    several = 0
+    for i in range(150):
+        q = random_q(robot, rng)
+        q[:3] = rng.uniform(-0.05, 0.08), rng.uniform(-0.1, 0.1), 0.0 if i % 3 == 0 else rng.uniform(-0.3, 0.3)
+        query = shape_scene.query(q)
+        contact = shape_scene._collision_data.contact
+        former = former_rows(shape_scene, contact.dist, contact.pos, contact.frame, contact.geom, robot.data.J)
+        assert_rows_equal((query.active, query.active_distance, query.active_points, query.active_normal,
+                           query.active_jacobian), former)
+        several += int(contact.dist.size > query.active.size)
+    assert several > 10
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_the_contact_kernel_is_its_python_code_and_the_former_assembly(shape_scene, seed):
+    """On synthetic contacts (runs of 1-4 contacts per pair in either geom order, tied, NaN, infinite and
+    penetrating distances, strided like the bindings' arrays, a random J), ``contact_rows`` compiled equals its
+    Python code to the last bits and the former assembly (``former_rows``)."""
+    scene = shape_scene
+    rng = np.random.default_rng(seed)
+    P = len(scene.pairs)
+    pairs = rng.choice(P, rng.integers(1, 8), replace=False)
+    several = rng.random() < 0.7
+    dist, geom = [], []
+    for k in pairs:
+        g = (scene._geom_a[k], scene._geom_b[k])[:: rng.choice([1, -1])]
+        run = int(rng.integers(1, 5)) if several else 1
+        geom += [g] * run
+        dist += list(rng.choice([-0.01, 0.0, 0.05, 0.05, 0.2, np.nan, np.inf], run) * rng.choice([1.0, 0.999], run))
+    n = len(dist)
+    block = rng.normal(size=(n, 20))  # dist, pos, frame in one strided block, like mjContact
+    block[:, 0] = dist
+    block[:, 4:7] /= np.linalg.norm(block[:, 4:7], axis=1, keepdims=True)
+    dist, pos, frame = block[:, 0], block[:, 1:4], block[:, 4:13]
+    geom = np.array(geom, dtype=np.int32)
+    J = np.asfortranarray(rng.normal(size=(6, scene.robot.nv)))
+    ours = kernel_rows(contact_rows, scene, dist, pos, frame, geom, J)
+    python = kernel_rows(contact_rows.py_func, scene, dist, pos, frame, geom, J)
+    for a, b in zip(ours[:4], python[:4], strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(ours[4], python[4], rtol=0, atol=1e-14)  # LLVM may fuse multiply-adds
+    assert_rows_equal(ours, former_rows(scene, dist, pos, frame, geom, J))
+
+
+def test_a_contact_outside_the_declared_pairs_is_an_error(shape_scene):
+    scene = shape_scene
+    table = scene.model.geom("table").id
+    geom = np.array([[table, table]], dtype=np.int32)
+    with pytest.raises(ValueError, match="no declared pair"):
+        kernel_rows(contact_rows, scene, np.zeros(1), np.zeros((1, 3)), np.eye(3).reshape(1, 9), geom,
+                    np.zeros((6, scene.robot.nv)))
 
 
 def test_obstacle_name_clashing_with_a_robot_geom_is_rejected(robot):

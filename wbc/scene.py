@@ -9,20 +9,21 @@ each pair within the cutoff it returns the signed distance (negative when penetr
 points, the unit normal and the distance Jacobian ∂d/∂q (1×nv)
 = ((p_a − p_b)/d)ᵀ (J_a − J_b), J_a, J_b the 3×nv point Jacobians of the witness points on their bodies
 (J_b = 0 for an obstacle), from the robot model's WORLD joint Jacobians; the result keeps compact rows for
-the pairs within the cutoff (``DistanceQuery``).
+the pairs within the cutoff (``DistanceQuery``). MuJoCo's contacts are read through its public bindings
+(``MjData.contact``) and turned into those rows by one compiled kernel, ``contact_rows``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from wbc.errors import ConfigError
 from wbc.obstacles import OBSTACLE_CONAFFINITY, OBSTACLE_CONTYPE, SHAPES, Obstacle
@@ -61,8 +62,7 @@ class DistanceQuery:
     """Result of ``Scene.query`` for P = len(``Scene.pairs``) pairs, nv joints.
 
     active (K,): indices of the pairs within the cutoff, each once, in MuJoCo's pair order (when a pair reported
-    several contacts: ascending, the pairs whose geoms MuJoCo orders (b, a) after the others; see the contact
-    codes of ``Scene``).
+    several contacts: ascending; see ``contact_rows``).
     Compact rows, row r for pair active[r]: active_distance (K,) signed distance in metres (negative when
     penetrating); active_points (K, 6) world witness points p_a on geom a (robot, columns 0:3) and p_b on geom
     b (obstacle or other robot link, 3:6); active_normal (K, 3) unit vector (p_b − p_a)/d, along which moving
@@ -74,24 +74,10 @@ class DistanceQuery:
 
     active: np.ndarray
     active_distance: np.ndarray
+    active_points: np.ndarray
+    active_normal: np.ndarray
     active_jacobian: np.ndarray
     n_pairs: int
-    # behind the points and normals, built on first access: each active contact's column [dist; p; frame]
-    # (13, K) with p its midpoint and the frame's first row n its normal (from its geom 1 to its geom 2), and
-    # its code (K,) in ``Scene``: below n_pairs when geom 1 is geom a, so that n points from a to b
-    _contacts: np.ndarray = field(repr=False)
-    _code: np.ndarray = field(repr=False)
-
-    @cached_property
-    def active_normal(self) -> np.ndarray:
-        sign = np.where(self._code < self.n_pairs, 1.0, -1.0)
-        return np.multiply(self._contacts[4:7].T, sign[:, None], order="C")
-
-    @cached_property
-    def active_points(self) -> np.ndarray:
-        mid = self._contacts[1:4].T
-        half = self.active_normal * (0.5 * self.active_distance[:, None])  # p_a = mid − ½d·n, p_b = mid + ½d·n
-        return np.hstack((mid - half, mid + half))
 
     def _full(self, rows: np.ndarray, fill: float = 0.0) -> np.ndarray:
         out = np.full((self.n_pairs, *rows.shape[1:]), fill)
@@ -119,13 +105,13 @@ class DistanceQuery:
         return self._full(self.active_jacobian)
 
     @classmethod
-    def _of(cls, active: np.ndarray, active_distance: np.ndarray, active_jacobian: np.ndarray, n_pairs: int,
-            contacts: np.ndarray, code: np.ndarray) -> DistanceQuery:
-        """The query of these fields, without the frozen ``__init__`` (one ``object.__setattr__`` per field,
-        ~0.4 us per query more)."""
+    def _of(cls, active: np.ndarray, active_distance: np.ndarray, active_points: np.ndarray,
+            active_normal: np.ndarray, active_jacobian: np.ndarray, n_pairs: int) -> DistanceQuery:
+        """The query of these fields, without the frozen ``__init__`` (it sets each field through
+        ``object.__setattr__``, once per query)."""
         query = object.__new__(cls)
-        query.__dict__.update(active=active, active_distance=active_distance, active_jacobian=active_jacobian,
-                              n_pairs=n_pairs, _contacts=contacts, _code=code)
+        query.__dict__.update(active=active, active_distance=active_distance, active_points=active_points,
+                              active_normal=active_normal, active_jacobian=active_jacobian, n_pairs=n_pairs)
         return query
 
     def nearest(self, among: np.ndarray | None = None) -> int | None:
@@ -181,38 +167,33 @@ class Scene:
             pair.geomname1, pair.geomname2, pair.margin = a, b, self.cutoff
         self._collision_model = spec.compile()
         self._collision_data = mujoco.MjData(self._collision_model)
-        self._check_data = mujoco.MjData(self._collision_model)  # ``pair_distances``, apart from the query's views
+        self._check_data = mujoco.MjData(self._collision_model)  # ``pair_distances``, apart from the query's data
         self._qpos = self._collision_data.qpos  # a view: one binding call less per query
-        self._contact_values: np.ndarray | None = None  # ``_contact_views``, on the first query with contacts
-        self._contact_geoms: np.ndarray | None = None
-        self._contact_bytes = 0  # sizeof(mjContact) once the views are built
-        self._layouts: dict[bytes, _ContactLayout] = {}  # by the contacts' geom pairs, as bytes
         # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
         # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
         P = len(self.pairs)
-        code_of = np.full((m.ngeom, m.ngeom), 2 * P, dtype=int)
-        code_of[self._geom_a, self._geom_b] = np.arange(P)
-        code_of[self._geom_b, self._geom_a] = np.arange(P, 2 * P)
-        self._code_flat = code_of.reshape(-1)  # read at geom_1·ngeom + geom_2 (one take, no 2-D fancy index)
+        self._code_of = np.full((m.ngeom, m.ngeom), 2 * P, dtype=np.int64)
+        self._code_of[self._geom_a, self._geom_b] = np.arange(P)
+        self._code_of[self._geom_b, self._geom_a] = np.arange(P, 2 * P)
+        self._code_flat = self._code_of.reshape(-1)  # read at geom_1·ngeom + geom_2 (one take, no 2-D fancy index)
         self._geom_stride = np.array([m.ngeom, 1], dtype=np.int32)
         self._code_pair = np.tile(np.arange(P), 2)
         # Witness-point Jacobians come from Pinocchio's WORLD joint Jacobian data.J (filled by robot.update):
         # a point p on body B moves with J_p = (J_v − [p]× J_ω) restricted to the joints supporting B.
         # Row len(bodies) of the support mask is the world (no joint moves it).
         bodies = sorted({int(m.geom_bodyid[g]) for g in np.concatenate([self._geom_a, self._geom_b])} - {0})
-        self._support = np.zeros((len(bodies) + 1, robot.nv))
+        support = np.zeros((len(bodies) + 1, robot.nv))
         for i, body in enumerate(bodies):
             frame = robot.model.frames[robot.model.getFrameId(m.body(body).name, pin.FrameType.BODY)]
             for joint in robot.model.supports[frame.parentJoint][1:]:
-                self._support[i, robot.model.joints[joint].idx_v] = 1.0
+                support[i, robot.model.joints[joint].idx_v] = 1.0
         slot = {b: i for i, b in enumerate(bodies)} | {0: len(bodies)}
         slot_a = [slot[int(m.geom_bodyid[g])] for g in self._geom_a]
         slot_b = [slot[int(m.geom_bodyid[g])] for g in self._geom_b]
-        # Both witness points lie on one line along the normal, so both carry the same row of J and the
-        # pair's Jacobian is that row masked by −(support_1 − support_2) in the contact's order: by code.
-        b_minus_a = self._support[slot_b] - self._support[slot_a]
-        self._code_support = np.concatenate((b_minus_a, -b_minus_a))
+        # Both witness points lie on one line along the normal, so both carry the same row of J and pair k's
+        # Jacobian is that row masked by support_b − support_a (P, nv).
+        self._support = support[slot_b] - support[slot_a]
 
     def query(self, q: np.ndarray) -> DistanceQuery:
         """Distances, witness points, normals and distance Jacobians of the pairs within the cutoff at q (nq,).
@@ -224,46 +205,28 @@ class Scene:
 
     def query_current(self) -> DistanceQuery:
         """``query`` at the robot model's configuration ``robot.q``, its kinematics already run by the caller:
-        one ``mj_kinematics`` and one ``mj_collision`` on the scene's pair model (see ``__init__``)."""
+        one ``mj_kinematics`` and one ``mj_collision`` on the scene's pair model (see ``__init__``), the contacts
+        then turned into the query's rows by ``contact_rows``."""
         m, d = self._collision_model, self._collision_data
         self._qpos[:] = self.robot.q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
-        n = d.ncon
-        if n == 0:
-            return DistanceQuery._of(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, self.robot.nv)),
-                                 len(self.pairs), np.zeros((13, 0)), np.zeros(0, dtype=int))
-        # The views rest on MuJoCo writing its contacts at the start of the arena (``_contact_views``): they are
-        # rebuilt unless the arena holds just the n contacts. (d.parena is one int; reading a contact through the
-        # bindings builds a contact list, ~3 us in the tick.)
-        if d.parena != n * self._contact_bytes:
-            self._contact_values, self._contact_geoms = _contact_views(d)
-            self._contact_bytes = self._contact_values.strides[0]
-        geoms = self._contact_geoms[:n]
-        key = geoms.tobytes()
-        layout = self._layouts.get(key)
-        if layout is None:
-            if len(self._layouts) >= _LAYOUTS:
-                self._layouts.clear()
-            layout = self._layouts[key] = self._layout(geoms)
-        # C (13, K): the kept contacts' [dist; pos; frame] by rows, copied out of MuJoCo's buffer (rewritten by
-        # the next call) in one gather.
-        values = self._contact_values[:n].T
-        if layout.runs is None:
-            C = values.copy()
-        else:  # each pair's nearest contact: the first minimum of its run (the padding repeats a later one)
-            nearest = values[0].take(layout.runs).argmin(axis=1)
-            nearest += layout.offsets
-            C = values.take(layout.runs.take(nearest), axis=1)
-        # X = [n; p ⊗ n] (12, K), a column per contact with p its midpoint and n its normal: by rows, each
-        # product runs along the contacts. M = L J = [J_v; E J_ω] (12, nv), with (p × n)_i = Σ_jk ε_ijk p_j n_k
-        # = (p ⊗ n)·E: −(Xᵀ M)·support = −nᵀ(J_1 − J_2) with J_x = J_v − [p]× J_ω, the distance Jacobian, in
-        # two products.
-        X = C.take(_X_ROWS, axis=0)
-        X[3:] *= C.take(_N_ROWS, axis=0)
-        jacobian = X.T.dot(_POINT_ROWS.dot(self.robot.data.J))
-        jacobian *= layout.support
-        return DistanceQuery._of(self._code_pair[layout.code], C[0], jacobian, len(self.pairs), C, layout.code)
+        if d.ncon == 0:
+            nv = self.robot.nv
+            return DistanceQuery._of(np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 3)),
+                                     np.zeros((0, nv)), len(self.pairs))
+        # The bindings' contact arrays are views of MuJoCo's buffer, rewritten by the next mj_collision: the
+        # kernel copies what it keeps into fresh arrays, allocated here (cheaper than returning arrays from a
+        # kernel) for all n contacts and cut to the K kept.
+        n, nv = d.ncon, self.robot.nv
+        active, distance, points, normal, jacobian = (np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 6)),
+                                                      np.empty((n, 3)), np.empty((n, nv)))
+        contact = d.contact
+        k = contact_rows(contact.dist, contact.pos, contact.frame, contact.geom, self._code_of, self._support,
+                         self.robot.data.J, active, distance, points, normal, jacobian)
+        if k < n:
+            active, distance, points, normal, jacobian = active[:k], distance[:k], points[:k], normal[:k], jacobian[:k]
+        return DistanceQuery._of(active, distance, points, normal, jacobian, len(self.pairs))
 
     def pair_distances(self, q: np.ndarray) -> np.ndarray:
         """Signed distance (P,) of every pair at q (nq,), +inf beyond the cutoff: the query's mj_collision without
@@ -279,69 +242,71 @@ class Scene:
             np.minimum.at(out, codes, contact.dist)
         return out
 
-    def _layout(self, geoms: np.ndarray) -> _ContactLayout:
-        """The ``_ContactLayout`` of the contacts between ``geoms`` (ncon, 2), in MuJoCo's order."""
-        # (ndarray methods: the np.* wrappers and 2-D fancy indexing cost ~0.5 us more per call at these sizes)
-        code = self._code_flat.take(geoms.dot(self._geom_stride))
-        # mj_collision runs each pair once, so a pair's contacts are consecutive: one run per pair
-        start = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1])))
-        if start.size == code.size:
-            return _ContactLayout(code, None, None, self._code_support.take(code, axis=0))
-        length = np.diff(start, append=code.size)
-        by_code = np.argsort(code[start])
-        start, length = start[by_code], length[by_code]
-        width = int(length.max())
-        runs = start[:, None] + np.minimum(np.arange(width), length[:, None] - 1)
-        code = code[start]
-        return _ContactLayout(code, runs, width * np.arange(code.size), self._code_support.take(code, axis=0))
 
+@njit(cache=True)
+def contact_rows(dist: np.ndarray, pos: np.ndarray, frame: np.ndarray, geom: np.ndarray, code_of: np.ndarray,
+                 support: np.ndarray, J: np.ndarray, active: np.ndarray, distance: np.ndarray, points: np.ndarray,
+                 normal: np.ndarray, jacobian: np.ndarray) -> int:
+    """The query's rows (``DistanceQuery``) from n MuJoCo contacts between P pairs into the first K rows of
+    active (n,), distance (n,), points (n, 6), normal (n, 3) and jacobian (n, nv); returns K.
 
-class _ContactLayout(NamedTuple):
-    """What a query reads off the sequence of its contacts' geom pairs alone, kept per sequence (it changes
-    on ~5 % of the bench's ticks). A collider may report several contacts for a pair (box faces): the query
-    keeps the nearest of each (ties: the first), the pairs then in ascending code order; with one contact
-    per pair it keeps them all in MuJoCo's order.
-
-    code (K,): the kept contacts' codes (``Scene``), in the query's order. runs (K, L): when some pair reported
-    several contacts, each kept pair's contact positions in MuJoCo's order, padded with its last one; else
-    None. offsets (K,): L·arange(K), the flat index of each row of runs. support (K, nv): the kept pairs'
-    Jacobian masks.
-    """
-
-    code: np.ndarray
-    runs: np.ndarray | None
-    offsets: np.ndarray | None
-    support: np.ndarray
-
-
-# Contact layouts a scene keeps (``Scene._layouts``), forgotten all at once when full.
-_LAYOUTS = 64
-
-
-def _contact_views(d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-    """Views of ``d``'s contact array, which every mj_collision writes at the start of ``d``'s arena
-    (``mj_clearEfc``): [dist, pos, frame] (rows, 13) and geom (rows, 2), rows = as many mjContacts as the arena
-    holds, sliced to ``d.ncon`` per query (one slice instead of a binding array per field). Built from the
-    bindings' own field arrays, so ``d.ncon`` must be > 0."""
-    contact = d.contact
-    dist, geom = contact.dist, contact.geom
-    address = dist.__array_interface__["data"][0]
-    size = dist.strides[0]
-    if (contact.pos.__array_interface__["data"][0] != address + 8
-            or contact.frame.__array_interface__["data"][0] != address + 32):
-        raise RuntimeError("mjContact layout: expected dist, pos[3], frame[9] at its start")
-    rows = d.narena // size
-    values = np.lib.stride_tricks.as_strided(dist, (rows, 13), (size, dist.itemsize), writeable=False)
-    geoms = np.lib.stride_tricks.as_strided(geom, (rows, 2), (size, geom.itemsize), writeable=False)
-    return values, geoms
-
-
-# L (12, 6) = blkdiag(I₃, E) with E (9, 3), E[3j + k, i] = ε_ijk, so that (p ⊗ n).reshape(9) · E = p × n.
-_POINT_ROWS = np.zeros((12, 6))
-_POINT_ROWS[:3, :3] = np.eye(3)
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _POINT_ROWS[3 + 3 * _j + _k, 3 + _i], _POINT_ROWS[3 + 3 * _k + _j, 3 + _i] = 1.0, -1.0
-# Rows of C = [dist; pos; frame] gathered into X = [n; p ⊗ n]: n (rows 4:7), then p_j (row 1 + j) three times,
-# each multiplied by n_k in row 3 + 3j + k.
-_X_ROWS = np.concatenate((np.arange(4, 7), 1 + np.repeat(np.arange(3), 3)))
-_N_ROWS = np.tile(np.arange(4, 7), 3)
+    dist (n,), midpoint pos (n, 3), frame (n, 9) whose first row is the normal from the contact's geom 1 to its
+    geom 2, geom (n, 2): the contacts; code_of (ngeom, ngeom) the contact codes of ``Scene``; support (P, nv)
+    pair k's Jacobian mask support_b − support_a; J (6, nv) Pinocchio's WORLD joint Jacobians [J_v; J_ω].
+    A collider may report several contacts for a pair (box faces; mj_collision runs each pair once, so they
+    are consecutive): then each pair's nearest contact is kept (ties and NaN as ``np.argmin``: the first), the
+    pairs in ascending code order; with one contact per pair all are kept in MuJoCo's order. With n the kept
+    contact's normal oriented from a to b and p its midpoint, p_a = p − ½d·n, p_b = p + ½d·n, and the row is
+    ∂d/∂q = nᵀ(J_b − J_a) = (nᵀ J_v + (p × n)ᵀ J_ω)·support (J_x = J_v − [p]× J_ω at either witness point, both
+    on one line along n). Compiled (numba); ``.py_func`` is the same code in Python."""
+    n_pairs = support.shape[0]
+    n = dist.shape[0]
+    code = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        code[i] = code_of[geom[i, 0], geom[i, 1]]
+        if code[i] == 2 * n_pairs:
+            raise ValueError("a contact between geoms of no declared pair")
+    runs = 1
+    for i in range(1, n):
+        if code[i] != code[i - 1]:
+            runs += 1
+    kept = np.empty(runs, dtype=np.int64)
+    if runs == n:
+        for i in range(n):
+            kept[i] = i
+    else:
+        nearest = np.empty(runs, dtype=np.int64)
+        r = 0
+        nearest[0] = 0
+        for i in range(1, n):
+            if code[i] != code[i - 1]:
+                r += 1
+                nearest[r] = i
+            else:
+                best = dist[nearest[r]]
+                if best == best and (dist[i] < best or dist[i] != dist[i]):
+                    nearest[r] = i
+        order = np.argsort(code[nearest])
+        for r in range(runs):
+            kept[r] = nearest[order[r]]
+    for r in range(runs):
+        c = kept[r]
+        k = code[c]
+        sign = 1.0
+        if k >= n_pairs:
+            k -= n_pairs
+            sign = -1.0
+        d = dist[c]
+        active[r] = k
+        distance[r] = d
+        n0, n1, n2 = frame[c, 0] * sign, frame[c, 1] * sign, frame[c, 2] * sign
+        normal[r, 0], normal[r, 1], normal[r, 2] = n0, n1, n2
+        p0, p1, p2 = pos[c, 0], pos[c, 1], pos[c, 2]
+        half = 0.5 * d
+        points[r, 0], points[r, 1], points[r, 2] = p0 - n0 * half, p1 - n1 * half, p2 - n2 * half
+        points[r, 3], points[r, 4], points[r, 5] = p0 + n0 * half, p1 + n1 * half, p2 + n2 * half
+        c0, c1, c2 = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0  # p × n
+        for j in range(J.shape[1]):
+            jacobian[r, j] = (n0 * J[0, j] + n1 * J[1, j] + n2 * J[2, j] + c0 * J[3, j] + c1 * J[4, j]
+                              + c2 * J[5, j]) * support[k, j]
+    return runs
