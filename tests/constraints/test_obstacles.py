@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
-from wbc.constraints.obstacles import LEVER_LENGTH, ObstacleConstraint
+from wbc.analysis.penalties import (
+    PenaltyParameters,
+    motion_obstacle_weights,
+    motion_weights_from_gradient,
+    obstacle_gradient,
+    obstacle_potential_gradient,
+)
+from wbc.constraints.obstacles import LEVER_LENGTH, RECOVERY_WEIGHT, ObstacleConstraint, damper_terms
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, load_obstacles
 from wbc.scene import Scene
@@ -182,3 +191,167 @@ def test_the_cheap_stop_test_never_clears_a_stop_that_could_reach_past_the_cutof
     big = np.zeros(robot.nv)
     big[3] = (con.scene.cutoff - con.d_s) / LEVER_LENGTH  # one hip joint, far enough to cross the cutoff
     assert not con.surely_clear(robot, -big, big)
+
+
+def former_terms(con: ObstacleConstraint, active, dist, jac, dt: float, last_step):
+    """The former NumPy hooks (before ``damper_terms``) on a query's rows active (K,), dist (K,), jac (K, nv):
+    (rows as (G, h, pairs) or None, recovery as (A, r) or None, metric o or None)."""
+    mine = con._selected[active]
+    active, dist, jac = active[mine], dist[mine], jac[mine]
+    if dist.size == 0:
+        return None, None, None
+    gap_i = con.d_i - con.d_s - con.lag_margin
+    inv_gap, d_stop, d_i0 = np.array(1.0 / gap_i), np.array(con.d_s + con.lag_margin), np.array(con.d_i)
+    a_v_dt = np.stack((con._a_max * (con.capacity_share * dt * dt), con._v_max * dt), axis=1)
+    xi_cap = min(math.sqrt(max(con.deceleration * dt * dt, 1e-12) * gap_i), con.gain * dt)
+    w_cap, jerk_eighth = np.array(xi_cap * xi_cap / gap_i), np.array(0.125 / (con.jerk * dt**3))
+    max_step, zero = np.array(con.max_approach_speed * dt), np.array(0.0)
+    cap_every_row = bool((d_i0 - d_stop) * np.sqrt(w_cap * inv_gap) < max_step)
+
+    def brake_share(a):
+        np.maximum(a, np.array(1e-12), out=a)
+        np.minimum(a, w_cap, out=a)
+        return a
+
+    a_fastest = np.abs(jac).dot(a_v_dt)
+    w = brake_share(a_fastest[:, 0])
+    g = dist - d_stop
+    damper = w * inv_gap
+    np.sqrt(damper, out=damper)
+    damper *= np.maximum(g, zero)
+    np.maximum(g, zero, out=g)
+    half_b = w * jerk_eighth
+    half_b += np.array(0.5)
+    root = g / w
+    np.sqrt(root, out=root)
+    np.hypot(half_b, root, out=root)
+    root += half_b
+    h = np.minimum(np.divide(g, root, out=root), damper)
+    fastest = a_fastest[:, 1]
+    if cap_every_row:
+        np.minimum(fastest, max_step, out=fastest)
+        keep = (h < fastest).nonzero()[0]
+    else:
+        keep = ((h < fastest) & ((dist < d_i0) | (h < max_step))).nonzero()[0]
+    rows = (-jac.take(keep, axis=0), h.take(keep), active.take(keep)) if keep.size else None
+    inside = dist < con.d_s
+    recovery = None
+    if inside.any():
+        rate = np.sqrt(brake_share(np.abs(jac[inside]).dot(a_v_dt[:, 0])) * inv_gap)
+        root_w = math.sqrt(RECOVERY_WEIGHT)
+        recovery = (root_w * jac[inside], -root_w * (con.d_s - dist[inside]) * rate)
+    metric = None
+    if con.weighting:
+        p = con.penalty
+        grad = obstacle_gradient(dist, jac, p.rho, p.alpha, p.beta, p.d_min, np.empty(jac.shape[1]))
+        moving = last_step is not None
+        metric = motion_weights_from_gradient(grad, last_step if moving else grad, moving, np.empty(jac.shape[1]))
+    return rows, recovery, metric
+
+
+def close(a: np.ndarray, b: np.ndarray) -> None:
+    """Within 1e-12 relative to max(|x|, 1e-12): the sums' order may differ; NaN where the former has NaN."""
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-24)
+
+
+def assert_terms_equal(con: ObstacleConstraint, robot, dt: float, former) -> None:
+    rows, recovery, metric = former
+    ours = con.compute_qp_inequalities(robot, dt)
+    assert (ours is None) == (rows is None)
+    if rows is not None:
+        np.testing.assert_array_equal(ours.matrix, rows[0])
+        close(ours.vector, rows[1])
+        assert ours.labels == tuple(f"{a}|{b}" for a, b in (con.scene.pairs[k] for k in rows[2]))
+    term = con.compute_qp_objective(robot, dt)
+    assert (term is None) == (recovery is None)
+    if recovery is not None:
+        np.testing.assert_array_equal(term.A, recovery[0])
+        close(term.r, recovery[1])
+    weights = con.compute_metric(robot, dt)
+    assert (weights is None) == (metric is None)
+    if metric is not None:
+        close(weights, metric)
+
+
+@pytest.mark.parametrize("params", [{}, {"self_collision": False, "weighting": False},
+                                    {"deceleration": 1e6, "jerk": 1e9, "gain": 3.0},  # ξ·dt > max step
+                                    {"influence_distance": 0.25, "stop_distance": 0.0, "gain": 0.05}])
+def test_the_hooks_are_the_former_numpy_code(robot, params):
+    """Along random walks by the table (pairs outside and inside d_i, below d_s), with and without an observed
+    step: the rows, the recovery cost and the metric of the fused kernel are the former NumPy code's (rows and
+    labels identical, values within 1e-12)."""
+    scene = Scene(robot, load_obstacles(TABLE))
+    con = ObstacleConstraint(scene, **params)
+    rng = np.random.default_rng(12)
+    q, seen = robot.q_home.copy(), {"rows": 0, "recovery": 0}
+    for i in range(120):
+        scale = 0.4 if i % 20 == 0 else 0.05
+        q = np.clip(q + scale * rng.standard_normal(q.size), robot.limits.q_min, robot.limits.q_max)
+        q[:3] = np.clip(q[:3], -0.2, 0.2)
+        robot.update(q)
+        if i % 3:
+            con.observe(rng.choice([0.0, 1e-20, 1e-3], robot.nv) * rng.choice([-1.0, 1.0], robot.nv))
+        query = scene.query(q)
+        former = former_terms(con, query.active, query.active_distance, query.active_jacobian, DT, con._last_step)
+        assert_terms_equal(con, robot, DT, former)
+        assert_terms_equal(con, robot, DT, former)  # asked again (a fallback solve): the same
+        seen["rows"] += former[0] is not None
+        seen["recovery"] += former[1] is not None
+    assert seen["rows"] > 20 and seen["recovery"] > 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([{}, {"deceleration": 1e6, "jerk": 1e9,
+                                                                       "gain": 3.0}]))
+def test_the_damper_kernel_is_its_python_code_and_the_former_numpy_code(scene, seed, observed, params):
+    """On synthetic query rows (distances below d_s, between d_stop and d_i, beyond it, NaN and infinite;
+    Jacobians with zero, tiny, NaN and infinite entries; a constraint without the self-collision pairs),
+    ``damper_terms`` compiled equals its Python code to the last bits and the former NumPy code within 1e-12."""
+    rng = np.random.default_rng(seed)
+    con = ObstacleConstraint(scene, self_collision=bool(rng.integers(2)), **params)
+    P, nv = len(scene.pairs), scene.robot.nv
+    active = np.sort(rng.choice(P, rng.integers(0, P + 1), replace=False))
+    K = active.size
+    dist = rng.choice([-0.01, 0.0, 0.01, 0.03, 0.06, 0.12, 0.25, np.nan, np.inf], K) * rng.uniform(0.5, 1.5, K)
+    jac = rng.normal(size=(K, nv)) * rng.choice([0.0, 1e-9, 1.0, 1.0, 1.0], (K, nv))
+    jac[rng.random((K, nv)) < 0.01] = rng.choice([np.nan, np.inf])
+    jac[rng.random(K) < 0.1] = 0.0  # a pair no joint moves
+    step = rng.choice([-1.0, 1.0], nv) * rng.choice([0.0, 1e-20, 1e-3], nv) if observed else None
+    con._set_dt(DT)
+    p = con.penalty
+
+    def run(kernel):
+        buffers = [np.full(P, np.nan), np.full((P, nv), np.nan), np.full(P, -1, dtype=np.int64),
+                   np.full((P, nv), np.nan), np.full(P, np.nan), np.full((P, nv), np.nan), np.full(P, np.nan),
+                   np.full(nv, np.nan), np.full(nv, np.nan)]
+        counts = kernel(active, dist, jac, con._selected, con._every_pair, con._a_share, con._v_step,
+                        con._inv_gap, con._d_stop, con.d_i, con.d_s, con._w_cap, con._jerk_eighth, con._max_step,
+                        True, p.rho, p.alpha, p.beta, p.d_min, step if observed else np.zeros(nv), observed,
+                        *buffers)
+        m, k, mine = counts
+        _, _, pairs, G, h, A, r, _, weight = buffers
+        return (G[:m], h[:m], pairs[:m]), (A[:k], r[:k]), weight if mine else None
+
+    with np.errstate(all="ignore"):  # NumPy scalars warn on inf − inf and the like, compiled code does not
+        ours, python = run(damper_terms), run(damper_terms.py_func)
+        former = former_terms(con, active, dist, jac, DT, step)
+    for a, b in zip((*ours[0], *ours[1]), (*python[0], *python[1]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-15, atol=0)  # LLVM may fuse multiply-adds
+    if ours[2] is not None:
+        np.testing.assert_allclose(ours[2], python[2], rtol=1e-14, atol=0)
+    rows, recovery, metric = former
+    if rows is None:
+        assert ours[0][1].size == 0
+    else:
+        np.testing.assert_array_equal(ours[0][0], rows[0])
+        close(ours[0][1], rows[1])
+        np.testing.assert_array_equal(ours[0][2], rows[2])
+    if recovery is None:
+        assert ours[1][1].size == 0
+    else:
+        np.testing.assert_array_equal(ours[1][0], recovery[0])
+        close(ours[1][1], recovery[1])
+    assert (ours[2] is None) == (metric is None)
+    if metric is not None:
+        close(ours[2], metric)

@@ -55,6 +55,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradient, obstacle_gradient
 from wbc.constraints.constraint import Constraint, Rows
@@ -67,6 +68,10 @@ from wbc.tasks.task import Objective
 # The weight of the recovery cost of a pair closer than d_s (1/m²): hand tasks weigh 1e2-1e3 with residuals of
 # ~1e-2 m a tick, a recovery step is ~1e-4 m, so 1e6 makes recovery dominate whatever the tasks ask.
 RECOVERY_WEIGHT = 1e6
+ROOT_RECOVERY_WEIGHT = math.sqrt(RECOVERY_WEIGHT)
+# The floor of w = 2a_b (m per tick²): it keeps the brake root finite for a pair no joint moves (such a pair gets
+# no row: h ≥ fastest = 0).
+A_FLOOR = 1e-12
 # A pair already inside d_s must come no closer, up to round-off: the stop from rest has a zero excursion only
 # to ~1e-17, which must not read as an approach (m).
 STOP_TOLERANCE = 1e-9
@@ -136,10 +141,16 @@ class ObstacleConstraint(Constraint):
         self.reset()
         self._v_max = scene.robot.limits.velocity
         self._a_max = scene.robot.limits.acceleration
-        self._labels = [f"{a}|{b}" for a, b in scene.pairs]
+        self._label_array = np.array([f"{a}|{b}" for a, b in scene.pairs], dtype=object)
+        self._row_key, self._row_labels = b"", ()
         self._dt = None
-        self._zero = np.array(0.0)
-        self._gradient, self._weight = np.empty(scene.robot.nv), np.empty(scene.robot.nv)  # the metric's buffers
+        # ``damper_terms``' buffers, a row per scene pair at most (the K pairs within the cutoff fill the first rows)
+        P, nv = len(scene.pairs), scene.robot.nv
+        self._gradient, self._weight = np.empty(nv), np.empty(nv)
+        self._mine_distance, self._mine_jacobian = np.empty(P), np.empty((P, nv))
+        self._row_pairs, self._G, self._h = np.empty(P, dtype=np.int64), np.empty((P, nv)), np.empty(P)
+        self._recovery_A, self._recovery_r = np.empty((P, nv)), np.empty(P)
+        self._terms_query = self._terms_step = None
 
     def distances(self, robot: RobotModel):
         """This tick's ``DistanceQuery`` (one scene query per configuration, shared with the metric)."""
@@ -159,106 +170,65 @@ class ObstacleConstraint(Constraint):
         return query.active[mine], query.active_distance[mine], query.active_jacobian[mine]
 
     def _set_dt(self, dt: float) -> None:
-        # Constants that meet arrays are 0-d arrays: a Python float operand costs a conversion per ufunc call.
         gap_i = self.d_i - self.d_s - self.lag_margin  # d_i − d_stop, m
-        self._inv_gap = np.array(1.0 / gap_i)
-        self._d_stop = np.array(self.d_s + self.lag_margin)  # d_stop, m
-        self._d_i0 = np.array(self.d_i)
-        # Per joint, the share of its acceleration box (per tick²) and its velocity limit (per tick), as the two
-        # columns of one matrix: a and the fastest approach come from one product.
-        self._a_v_dt = np.stack((self._a_max * (self.capacity_share * dt * dt), self._v_max * dt), axis=1)
+        self._inv_gap = 1.0 / gap_i
+        self._d_stop = self.d_s + self.lag_margin  # d_stop, m
+        # Per joint, the share of its acceleration box (per tick²) and its velocity limit (per tick).
+        self._a_share = self._a_max * (self.capacity_share * dt * dt)
+        self._v_step = self._v_max * dt
         # The rows work with w = 2a_b = ξ²/(d_i − d_stop) (m per tick²), ξ·dt = min(gain·dt, √(min(a, deceleration·
-        # dt²)·(d_i − d_stop))): w = min(max(a, 1e-12), w_cap), without taking ξ and squaring it back.
-        xi_cap = min(math.sqrt(max(self.deceleration * dt * dt, 1e-12) * gap_i), self.gain * dt)
-        self._a_floor = np.array(1e-12)
-        self._w_cap = np.array(xi_cap * xi_cap / gap_i)
-        self._jerk_eighth = np.array(0.125 / (self.jerk * dt**3))
-        self._half = np.array(0.5)
-        self._max_step = np.array(self.max_approach_speed * dt)
-        # Inside d_i, h ≤ damper ≤ its value at d = d_i and w = w_cap, in the rows' own floats (every step is
-        # monotone): when that is below the max approach step, the outside rows' cap holds for every row.
-        bound = (self._d_i0 - self._d_stop) * np.sqrt(self._w_cap * self._inv_gap)
-        self._cap_every_row = bool(bound < self._max_step)
+        # dt²)·(d_i − d_stop))): w = min(max(a, A_FLOOR), w_cap), without taking ξ and squaring it back.
+        xi_cap = min(math.sqrt(max(self.deceleration * dt * dt, A_FLOOR) * gap_i), self.gain * dt)
+        self._w_cap = xi_cap * xi_cap / gap_i
+        self._jerk_eighth = 0.125 / (self.jerk * dt**3)
+        self._max_step = self.max_approach_speed * dt
         self._dt = dt
 
-    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
-        active, dist, jac = self._pairs(robot)
-        if dist.size == 0:
-            return None
+    def _terms(self, robot: RobotModel, dt: float) -> None:
+        """This tick's rows, recovery terms and metric (``damper_terms``) into the buffers, once per query, dt and
+        observed step: the QP asks for them through three hooks, and again on a fallback solve."""
+        query = self.distances(robot)
+        if query is self._terms_query and dt == self._dt and self._last_step is self._terms_step:
+            return
         if dt != self._dt:
             self._set_dt(dt)
-        a_fastest = np.abs(jac).dot(self._a_v_dt)  # (ndarray.dot: the @ operator costs ~0.3 us more)
-        w = self._brake_share(a_fastest[:, 0])
-        # damper ξ·dt·(d − d_stop)/(d_i − d_stop) = (d − d_stop)·√(w/(d_i − d_stop)): following it asks
-        # ξ²/(d_i − d_stop) ≤ a on entry.
-        g = dist - self._d_stop
-        damper = w * self._inv_gap
-        np.sqrt(damper, out=damper)
-        damper *= np.maximum(g, self._zero)  # no approach below d_stop (module docstring)
-        # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
-        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick², positive root gap/(B/2 + √((B/2)² +
-        # gap/(2a_b))) with B/2 = 2a_b/(8 j dt³) + ½ (0 for gap ≤ 0).
-        np.maximum(g, self._zero, out=g)
-        half_b = w * self._jerk_eighth
-        half_b += self._half
-        root = g / w
-        np.sqrt(root, out=root)
-        np.hypot(half_b, root, out=root)  # √((B/2)² + gap/(2a_b)) in one call for three
-        root += half_b
-        brake = np.divide(g, root, out=root)
-        # h = min(brake, damper): inside d_i the damper acts (negative below d_stop: separate); outside d_i this
-        # is the brake, the damper there being larger (at d_i the brake step is below ξ·dt, and beyond it the
-        # brake step, concave in d, grows slower than the linear damper).
-        h = np.minimum(brake, damper, out=brake)
-        # A pair needs a row where the damper acts or where braking could bind a fast approach (outside d_i,
-        # kept only below the max approach step), and only if the velocity limits allow an approach that fast
-        # at all (h ≥ Σ|∂d/∂q_i|·v_max,i·dt: no row).
-        fastest = a_fastest[:, 1]
-        if self._cap_every_row:
-            np.minimum(fastest, self._max_step, out=fastest)
-            keep = (h < fastest).nonzero()[0]
-        else:
-            keep = ((h < fastest) & ((dist < self._d_i0) | (h < self._max_step))).nonzero()[0]
-        if keep.size == 0:
-            return None
-        rows = jac.take(keep, axis=0)
-        np.negative(rows, out=rows)
-        labels = self._labels
-        return Rows(rows, h.take(keep), tuple([labels[i] for i in active.take(keep).tolist()]))
+        moving = self._last_step is not None
+        p = self.penalty
+        self._n_rows, self._n_recovering, self._n_mine = damper_terms(
+            query.active, query.active_distance, query.active_jacobian, self._selected, self._every_pair,
+            self._a_share, self._v_step, self._inv_gap, self._d_stop, self.d_i, self.d_s, self._w_cap,
+            self._jerk_eighth, self._max_step, self.weighting, p.rho, p.alpha, p.beta, p.d_min,
+            self._last_step if moving else self._gradient, moving, self._mine_distance, self._mine_jacobian,
+            self._row_pairs, self._G, self._h, self._recovery_A, self._recovery_r, self._gradient, self._weight)
+        self._terms_query, self._terms_step = query, self._last_step
 
-    def _brake_share(self, a: np.ndarray) -> np.ndarray:
-        """w = 2a_b (m per tick², ``_set_dt``) of rows whose acceleration box delivers a (K,) along ∂d/∂q (module
-        docstring), in place: a capped at w_cap and floored to keep the brake root finite (a pair no joint moves
-        gets no row: h ≥ fastest = 0)."""
-        np.maximum(a, self._a_floor, out=a)
-        np.minimum(a, self._w_cap, out=a)
-        return a
+    def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
+        """The damper rows (module docstring) of this constraint's pairs, or None if none is needed."""
+        self._terms(robot, dt)
+        m = self._n_rows
+        if m == 0:
+            return None
+        # The labels are only read by diagnostics, and the rows are mostly the same pairs as on the last tick.
+        key = self._row_pairs[:m].tobytes()
+        if key != self._row_key:
+            self._row_key, self._row_labels = key, tuple(self._label_array.take(self._row_pairs[:m]).tolist())
+        return Rows(self._G[:m], self._h[:m], self._row_labels)
 
     def compute_qp_objective(self, robot: RobotModel, dt: float) -> Objective | None:
         """The recovery cost of the pairs closer than d_s (module docstring), or None if there are none."""
-        _, dist, jac = self._pairs(robot)
-        inside = dist < self.d_s
-        if not inside.any():
+        self._terms(robot, dt)
+        k = self._n_recovering
+        if k == 0:
             return None
-        if dt != self._dt:
-            self._set_dt(dt)
-        # the damper's rate √(w/(d_i − d_stop)), as in the rows
-        rate = np.sqrt(self._brake_share(np.abs(jac[inside]).dot(self._a_v_dt[:, 0])) * self._inv_gap)
-        root_w = math.sqrt(RECOVERY_WEIGHT)
-        return Objective.least_squares(root_w * jac[inside], -root_w * (self.d_s - dist[inside]) * rate)
+        return Objective.least_squares(self._recovery_A[:k], self._recovery_r[:k])
 
     def compute_metric(self, robot: RobotModel, dt: float) -> np.ndarray | None:
         """o (nv,): ``wbc.analysis.penalties.motion_weights_from_gradient`` of ``obstacle_gradient`` over this
         constraint's pairs (P eqs 19-22), the last step as the motion."""
         if not self.weighting:
             return None
-        _, dist, jac = self._pairs(robot)
-        if dist.size == 0:
-            return None
-        p = self.penalty
-        grad = obstacle_gradient(dist, jac, p.rho, p.alpha, p.beta, p.d_min, self._gradient)
-        moving = self._last_step is not None
-        return motion_weights_from_gradient(grad, self._last_step if moving else grad, moving, self._weight)
+        self._terms(robot, dt)
+        return self._weight if self._n_mine else None
 
     def _stop_floor(self, dist: np.ndarray) -> np.ndarray:
         """The distance (m) a stop must keep, per pair at distance ``dist``: d_s plus the sampling margin, or the
@@ -308,3 +278,83 @@ class ObstacleConstraint(Constraint):
     def reset(self) -> None:
         self._last_step = None
         self._query = None
+
+
+@njit(cache=True)
+def damper_terms(active: np.ndarray, distance: np.ndarray, jacobian: np.ndarray, selected: np.ndarray,
+                 every_pair: bool, a_share: np.ndarray, v_step: np.ndarray, inv_gap: float, d_stop: float,
+                 d_i: float, d_s: float, w_cap: float, jerk_eighth: float, max_step: float, weighting: bool,
+                 rho: float, alpha: float, beta: float, d_min: float, step: np.ndarray, moving: bool,
+                 mine_distance: np.ndarray, mine_jacobian: np.ndarray, row_pairs: np.ndarray, G: np.ndarray,
+                 h: np.ndarray, recovery_A: np.ndarray, recovery_r: np.ndarray, gradient: np.ndarray,
+                 weight: np.ndarray) -> tuple[int, int, int]:
+    """The damper rows, the recovery terms and the obstacle metric (module docstring) of the K pairs within the
+    cutoff; returns (m, k, p): the numbers of rows, of recovering pairs and of this constraint's pairs.
+
+    active (K,), distance (K,) m, jacobian (K, nv): the scene query's rows; selected (P,): this constraint's pairs
+    among the scene's, every_pair: all of them. a_share (nv,): capacity_share·a_max·dt² per joint, v_step (nv,):
+    v_max·dt; inv_gap 1/(d_i − d_stop) 1/m, d_stop, d_i, d_s m, w_cap, jerk_eighth = 1/(8 j dt³) and max_step
+    (m per tick) of ``ObstacleConstraint._set_dt``. weighting: fill the metric, from
+    ``penalties.obstacle_gradient`` (ρ, α, β, d_min) and ``motion_weights_from_gradient`` with ``step`` (nv,)
+    as the motion if ``moving``.
+    Written: rows G Δq ≤ h into G (m, nv), h (m,), the pair of each into row_pairs (m,); recovery rows
+    √W_r ∂d/∂q and residuals −√W_r (d_s − d)·rate into recovery_A (k, nv), recovery_r (k,); unless every_pair,
+    the selected pairs' distances and Jacobians into mine_distance (p,) and mine_jacobian (p, nv); ∇F into
+    gradient (nv,), o into weight (nv,). NaN as the former NumPy code: a NaN distance or Jacobian gives no row
+    and no recovery term. Compiled (numba); ``.py_func`` is the same code in Python."""
+    nv = jacobian.shape[1]
+    rows = recovering = mine = 0
+    for r in range(active.shape[0]):
+        if not selected[active[r]]:
+            continue
+        d = distance[r]
+        # what the acceleration box can change ḋ by, and the fastest approach the velocity limits allow
+        a = 0.0
+        fastest = 0.0
+        for j in range(nv):
+            x = abs(jacobian[r, j])
+            a += x * a_share[j]
+            fastest += x * v_step[j]
+        # w = min(max(a, A_FLOOR), w_cap), NaN kept (the comparisons spell np.maximum and np.minimum)
+        w = a if a >= A_FLOOR or a != a else A_FLOOR
+        w = w if w <= w_cap or w != w else w_cap
+        # damper ξ·dt·(d − d_stop)/(d_i − d_stop) = (d − d_stop)·√(w/(d_i − d_stop)): following it asks
+        # ξ²/(d_i − d_stop) ≤ a on entry; no approach below d_stop (module docstring).
+        rate = math.sqrt(w * inv_gap)
+        g = d - d_stop
+        gap = g if g >= 0.0 or g != g else 0.0
+        damper = rate * gap
+        # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
+        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick², positive root gap/(B/2 + √((B/2)² +
+        # gap/(2a_b))) with B/2 = 2a_b/(8 j dt³) + ½ (0 for gap ≤ 0).
+        half_b = w * jerk_eighth + 0.5
+        brake = gap / (np.hypot(half_b, math.sqrt(gap / w)) + half_b)
+        # h = min(brake, damper): inside d_i the damper acts; outside d_i this is the brake, the damper there
+        # being larger (at d_i the brake step is below ξ·dt, and beyond it the brake step, concave in d, grows
+        # slower than the linear damper).
+        bound = brake if brake <= damper or brake != brake else damper
+        # A pair needs a row where the damper acts or where braking could bind a fast approach (outside d_i,
+        # kept only below the max approach step), and only if the velocity limits allow an approach that fast.
+        if bound < fastest and (d < d_i or bound < max_step):
+            row_pairs[rows] = active[r]
+            h[rows] = bound
+            for j in range(nv):
+                G[rows, j] = -jacobian[r, j]
+            rows += 1
+        if d < d_s:  # recovery at the damper's rate √(w/(d_i − d_stop)), as in the rows
+            for j in range(nv):
+                recovery_A[recovering, j] = ROOT_RECOVERY_WEIGHT * jacobian[r, j]
+            recovery_r[recovering] = -ROOT_RECOVERY_WEIGHT * (d_s - d) * rate
+            recovering += 1
+        if not every_pair:
+            mine_distance[mine] = d
+            for j in range(nv):
+                mine_jacobian[mine, j] = jacobian[r, j]
+        mine += 1
+    if weighting and mine:
+        if every_pair:
+            obstacle_gradient(distance, jacobian, rho, alpha, beta, d_min, gradient)
+        else:
+            obstacle_gradient(mine_distance[:mine], mine_jacobian[:mine], rho, alpha, beta, d_min, gradient)
+        motion_weights_from_gradient(gradient, step, moving, weight)
+    return rows, recovering, mine
