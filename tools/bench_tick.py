@@ -145,8 +145,8 @@ class Stages:
             self.wrap(task, "compute_qp_objective", f"task {task.name}")
         for con in ctl.constraints:
             name = type(con).__name__
-            for hook in ("compute_metric", "compute_bounds", "compute_qp_inequalities", "compute_qp_equalities",
-                         "observe"):
+            for hook in ("compute_qp_objective", "compute_metric", "compute_bounds", "compute_qp_inequalities",
+                         "compute_qp_equalities", "observe"):
                 self.wrap(con, hook, f"{name}.{hook.removeprefix('compute_')}")
         self.wrap(ctl.robot, "update_checked", "update")
         self.wrap(ctl.qp, "build", "QP build")
@@ -166,7 +166,7 @@ class Stages:
         t = dict(self.tick)
         self.tick.clear()
         hooks = sum(v for k, v in t.items() if k.startswith("task ") or k.split(".")[-1] in
-                    ("metric", "bounds", "qp_inequalities", "qp_equalities"))
+                    ("qp_objective", "metric", "bounds", "qp_inequalities", "qp_equalities"))
         observe = sum(v for k, v in t.items() if k.endswith(".observe"))
         t["QP assembly (rest)"] = t.pop("QP build") - hooks
         t["QP solve (rest)"] = t.pop("QP solve") - t["backend solve"] - t["violation check"]
