@@ -169,6 +169,9 @@ class Scene:
         self._collision_data = mujoco.MjData(self._collision_model)
         self._check_data = mujoco.MjData(self._collision_model)  # ``pair_distances``, apart from the query's data
         self._qpos = self._collision_data.qpos  # a view: one binding call less per query
+        # The rows of a query without contacts: arrays without an element to overwrite, shared by every such query.
+        self._no_rows = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 3)),
+                         np.zeros((0, robot.nv)))
         # MuJoCo orders the compiled pairs and each contact's two geoms by its own rules (body, then geom type),
         # so a contact is identified by its ordered geoms: code k when they come as pair k's (a, b), P + k when
         # as (b, a); 2P for none. The normal n points from the contact's geom 1 to its geom 2.
@@ -212,9 +215,7 @@ class Scene:
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
         if d.ncon == 0:
-            nv = self.robot.nv
-            return DistanceQuery._of(np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 3)),
-                                     np.zeros((0, nv)), len(self.pairs))
+            return DistanceQuery._of(*self._no_rows, len(self.pairs))
         # The bindings' contact arrays are views of MuJoCo's buffer, rewritten by the next mj_collision: the
         # kernel copies what it keeps into fresh arrays, allocated here (cheaper than returning arrays from a
         # kernel) for all n contacts and cut to the K kept.
