@@ -37,6 +37,7 @@ from operator import attrgetter
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
+from wbc.braking import stop_reach
 from wbc.errors import ConfigError
 
 # Looked up once: an attribute of the enum classes costs ~0.1 us per access.
@@ -90,7 +91,7 @@ class Smoother:
         self._reach_a = 1.5 / self.j_max
         self._reach_v = 1.5 / self.a_max
         self._reach_0 = 1.5 * self.a_max / self.j_max
-        self._scratch = tuple(np.empty(self.n) for _ in range(5))
+        self._scratch = tuple(np.empty(self.n) for _ in range(3))
         self._inside = np.empty(self.n, dtype=bool)
         self.position = np.zeros(self.n)
         self.velocity = np.zeros(self.n)
@@ -157,29 +158,16 @@ class Smoother:
         self._run()
 
     def stop_reach(self, out: np.ndarray | None = None) -> np.ndarray:
-        """A bound (n,) on each DoF's excursion during the time-optimal stop from the current state: the speed
-        never exceeds v_peak = |v| + a²/(2j) (the jerk-limited ramp of a to zero), and the stop lasts at most
-        |a|/j + v_peak/a_max + a_max/j (a ramp to zero, then a braking ramp-hold-ramp, the time-optimal stop
-        being no longer than that feasible one), so the excursion is at most v_peak times that time, here with
-        a factor 1.5 to spare rounding. ``out``: the array to write (else a new one)."""
-        a, peak = self._scratch[:2]
-        reach = np.empty(self.n) if out is None else out
-        np.abs(self.acceleration, out=a)
-        np.multiply(a, a, out=peak)
-        peak *= self._inv_2j
-        peak += np.abs(self.velocity, out=reach)
-        # reach = v_peak · (1.5|a|/j + 1.5 v_peak/a_max + 1.5 a_max/j): the 1.5 folded into the constants
-        np.multiply(a, self._reach_a, out=reach)
-        reach += self._reach_0
-        reach += np.multiply(peak, self._reach_v, out=a)
-        reach *= peak
-        return reach
+        """A bound (n,) on the distance each DoF travels (so on its excursion) during the time-optimal stop from
+        the current state (``wbc.braking.stop_reach``). ``out``: the array to write (else a new one)."""
+        return stop_reach(self.velocity, self.acceleration, self._inv_2j, self._reach_a, self._reach_v,
+                          self._reach_0, np.empty(self.n) if out is None else out)
 
     def _surely_inside(self, lower: np.ndarray, upper: np.ndarray) -> bool:
         """Whether every DoF's time-optimal stop from the current state surely stays strictly inside
         [lower, upper] (n,), by ``stop_reach``."""
         # Every operation writes a reused buffer (no temporaries): this test runs every tick.
-        reach, room, other = self._scratch[2:]
+        reach, room, other = self._scratch
         self.stop_reach(out=reach)
         # Both sides at once (one comparison, one reduction): reach below the room to the nearer limit.
         np.subtract(self.position, lower, out=room)

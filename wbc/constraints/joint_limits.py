@@ -2,9 +2,10 @@
 
 Bounds: the step Δq (nv,) keeps q + Δq inside [q_min + margin, q_max − margin] *and* brakeable there: the
 velocity v = Δq/dt left after the step must stop before the margin with deceleration a_b = ``braking``·a_max
-reached at the jerk limit j, a stopping distance v²/(2a_b) + v·a_b/(2j). So the jerk-limited Ruckig command
+reached at the jerk limit j (the stopping distance of ``wbc.braking``). So the jerk-limited Ruckig command
 that follows the QP never overshoots the limit (its remaining lag is absorbed by the margin). For a distance
-D to the margin this gives the largest step u with u²/(2 a_b dt²) + (1 + t_r/dt)·u = D, where the reaction
+D to the margin this gives the largest step u with u²/(2 a_b dt²) + (1 + t_r/dt)·u = D (the root
+``wbc.braking.brakeable_step``), where the reaction
 time t_r = (a_b/2 + a₀⁺)/j also covers the time the jerk limit needs to undo a current acceleration a₀⁺
 toward the limit (from the last two commanded steps), and D is reduced by the speed that acceleration still
 adds meanwhile, (a₀⁺)²/(2j), times the stopping time.
@@ -24,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbc.analysis.penalties import chan_dubey_weights
+from wbc.braking import brakeable_step
 from wbc.constraints.constraint import Bounds, Constraint
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
@@ -74,7 +76,7 @@ class JointLimitConstraint(Constraint):
         self._room, self._B, self._D = (np.empty(2 * n) for _ in range(3))
         self._room_hi, self._room_lo = self._room[:n], self._room[n:]
         self._step, self._t1 = np.empty(2 * n), np.empty(2 * n)
-        self._D2, self._step2 = self._D.reshape(2, n), self._step.reshape(2, n)
+        self._D2, self._B2, self._step2 = self._D.reshape(2, n), self._B.reshape(2, n), self._step.reshape(2, n)
         self._zero = np.zeros(2 * n)
         # room ≤ _near is necessary for being beyond a limit (room is monotone in q): [hi_m − hi; lo − lo_m]
         self._near = np.concatenate((self._hi_margin - hi, lo - self._lo_margin))
@@ -110,7 +112,8 @@ class JointLimitConstraint(Constraint):
         self._p2 = inv_2j * self._half_a * self._inv_j / dt2**2
         self._p3 = inv_2j * self._inv_j / dt2**3
         self._p4 = inv_2j * inv_2j * self._inv_a / dt2**4
-        self._k_quarter = 0.25 * (2.0 / (self._a * dt2))
+        self._w = 2.0 * self._a * dt2
+        self._w2 = self._w.reshape(2, -1)
 
     def compute_bounds(self, robot: RobotModel, dt: float) -> Bounds:
         if dt != self._dt:
@@ -135,19 +138,13 @@ class JointLimitConstraint(Constraint):
         else:
             B[:] = self._B0_half
             np.maximum(room, zero, out=D)
-        # Brakeable step (the positive root, cancellation-free) inside the margins; within a margin but inside
-        # the limit, no step further toward it (a hard push back would override obstacle rows); beyond the
-        # limit, the full way back, which the merge with the velocity box makes "back as fast as allowed".
-        # In halves: 2D/(B + √(B² + kD)) = D/(B/2 + √((B/2)² + (k/4)·D)), k = 2/(a_b dt²).
-        step, t = self._step, self._t1
-        np.multiply(B, B, out=step)
-        np.multiply(self._k_quarter, D, out=t)
-        step += t
-        np.sqrt(step, out=step)
-        step += B
+        # Brakeable step (``wbc.braking``, w = 2a_b dt²) inside the margins; within a margin but inside the limit,
+        # no step further toward it (a hard push back would override obstacle rows); beyond the limit, the full
+        # way back, which the merge with the velocity box makes "back as fast as allowed".
         box = self._box_sel
         out = box if box is not None else self._step2
-        np.divide(self._D2, self._step2, out=out)
+        for side in range(2):
+            brakeable_step(self._D2[side], self._B2[side], self._w2[side], out[side])
         if np.count_nonzero(np.less_equal(room, self._near, out=self._beyond)):  # else the term below is ±0
             beyond = self._beyond
             np.less(self._hi, q, out=beyond[:self.index.size])

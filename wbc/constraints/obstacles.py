@@ -12,7 +12,7 @@ metres, unlike mink's ``gain·(d − d_min)/dt`` row that mixes units).
 
 The jerk-limited command lags the QP, so the allowed approach is also capped by a brakeable speed: the
 approach left after the step must stop within d − d_stop at deceleration a_b reached at jerk ``jerk`` (m/s³),
-the same bound as the joint limits' (``JointLimitConstraint``). Without it a hand entering d_i fast asks for
+the same bound as the joint limits' (``wbc.braking.brakeable_step``). Without it a hand entering d_i fast asks for
 a stop the smoother cannot deliver, and the command overshoots d_s. The QP aims at d_stop = d_s + ``lag_margin``:
 measured on the cup-pick table with 2 m/s hand targets, the jerk-limited command dips up to ~1 cm below the
 QP's own stop distance, so the margin keeps the command itself at d_s.
@@ -57,6 +57,7 @@ import math
 import numpy as np
 
 from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradient, obstacle_gradient
+from wbc.braking import brakeable_step
 from wbc.constraints.constraint import Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.fields import number
@@ -195,17 +196,12 @@ class ObstacleConstraint(Constraint):
         damper = w * self._inv_gap
         np.sqrt(damper, out=damper)
         damper *= np.maximum(g, self._zero)  # no approach below d_stop (module docstring)
-        # Brakeable approach step u at a_b = ξ²/(2 (d_i − d_stop)) (≤ a/2, so the brake speed meets ξ at d_i):
-        # u²/(2 a_b) + (1 + a_b/(2 j dt³))·u = gap, a_b in m per tick², positive root gap/(B/2 + √((B/2)² +
-        # gap/(2a_b))) with B/2 = 2a_b/(8 j dt³) + ½ (0 for gap ≤ 0).
+        # Brakeable approach step (``wbc.braking.brakeable_step``) at a_b = ξ²/(2 (d_i − d_stop)) = w/2 in m per
+        # tick² (≤ a/2, so the brake speed meets ξ at d_i): b = ½ + a_b/(4 j dt³) = ½ + w/(8 j dt³), 0 for gap ≤ 0.
         np.maximum(g, self._zero, out=g)
         half_b = w * self._jerk_eighth
         half_b += self._half
-        root = g / w
-        np.sqrt(root, out=root)
-        np.hypot(half_b, root, out=root)  # √((B/2)² + gap/(2a_b)) in one call for three
-        root += half_b
-        brake = np.divide(g, root, out=root)
+        brake = brakeable_step(g, half_b, w, g)
         # h = min(brake, damper): inside d_i the damper acts (negative below d_stop: separate); outside d_i this
         # is the brake, the damper there being larger (at d_i the brake step is below ξ·dt, and beyond it the
         # brake step, concave in d, grows slower than the linear damper).
