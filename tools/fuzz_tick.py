@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 
 from wbc.controller import Controller  # noqa: E402
 from wbc.controller_config import ControllerConfig, standard_constraints  # noqa: E402
-from wbc.differential_drive import lateral_row, wheel_speeds  # noqa: E402
+from wbc.differential_drive import lateral_row, to_forward, wheel_speeds  # noqa: E402
 from wbc.errors import InputError  # noqa: E402
 from wbc.obstacles import SHAPES, Obstacle, load_obstacles  # noqa: E402
 from wbc.robot import RobotModel  # noqa: E402
@@ -387,7 +387,7 @@ class Runner:
 
     def smoother_velocity(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         yaw = q[2]
-        return np.r_[math.cos(yaw) * dq[0] + math.sin(yaw) * dq[1], dq[2], dq[3:]]
+        return np.r_[to_forward(yaw, dq[0], dq[1]), dq[2], dq[3:]]
 
     def build(self, ep: Episode) -> tuple[Controller, dict[str, Any], dict[str, np.ndarray]]:
         robot = self.robot

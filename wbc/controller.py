@@ -44,9 +44,10 @@ import numpy as np
 
 from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
+from wbc.base_coordinates import BaseCoordinates
 from wbc.constraints.constraint import Constraint
 from wbc.controller_config import ControllerConfig
-from wbc.differential_drive import base_speed_limits, wheel_speeds
+from wbc.differential_drive import wheel_speeds
 from wbc.errors import WbcError
 from wbc.qp import QP, RELAX_LEVELS
 from wbc.robot import RobotModel
@@ -81,40 +82,20 @@ class Controller:
         self.tasks = list(tasks)
         self.constraints = list(constraints)
         self.dt = self.config.dt
-        nv = robot.nv
-        base = robot.group_indices.get("base")
-        # Python ints: unpacking an index array and indexing with its numpy ints is slower every tick.
-        self._base = tuple(int(i) for i in base) if base is not None and base.size == 3 else None
-        joints = np.setdiff1d(np.arange(nv), base) if self._base is not None else np.arange(nv)
-        # The arm, hip and neck joints: a slice when contiguous (views instead of fancy-index copies).
-        contiguous = joints.size > 0 and joints[-1] - joints[0] == joints.size - 1
-        self._joints = slice(int(joints[0]), int(joints[-1]) + 1) if contiguous else joints
+        self.coordinates = BaseCoordinates(robot)
+        coords = self.coordinates
+        self._base, self._joints, self._offset = coords.base, coords.joints, coords.offset
         lim = robot.limits
         self._q_min, self._q_max = lim.q_min[self._joints], lim.q_max[self._joints]
-        if self._base is not None:
-            # Smoother DoFs: [forward path s, yaw ψ, joints]; the forward and yaw limits keep the wheels in theirs.
-            bx, _, byaw = self._base
-            v_fwd, v_yaw = base_speed_limits(lim.velocity[bx], lim.velocity[byaw], robot.description.base)
-            v = np.r_[v_fwd, v_yaw, lim.velocity[self._joints]]
-            a = np.r_[lim.acceleration[bx], lim.acceleration[byaw], lim.acceleration[self._joints]]
-            j = np.r_[lim.jerk[bx], lim.jerk[byaw], lim.jerk[self._joints]]
-        else:
-            v, a, j = lim.velocity, lim.acceleration, lim.jerk
-        self._offset = 2 if self._base is not None else 0
-        self.smoother = Smoother(self.dt, v, a, j)
-        self._lower, self._upper = np.full(v.size, -np.inf), np.full(v.size, np.inf)
-        self._target = np.empty(v.size)
+        self.smoother = Smoother(self.dt, *coords.limits(robot))
+        n = self.smoother.n
+        self._lower, self._upper = np.full(n, -np.inf), np.full(n, np.inf)
+        self._target = np.empty(n)
         # The joints' entries of the reused buffers, and the base geometry of the wheel speeds (every tick).
         self._lower_joints, self._upper_joints = self._lower[self._offset:], self._upper[self._offset:]
-        self._target_joints = self._target[self._offset:]
         self._geometry = robot.description.base
-        self.qp = QP(nv, self.config.solver, self.config.regularization, self.config.metric_cap,
+        self.qp = QP(robot.nv, self.config.solver, self.config.regularization, self.config.metric_cap,
                      self.config.tolerance, self._gain_cap(), self.config.solve_time_limit)
-        # Smoother DoF of each joint (nv,): the base x and y move along the path s, yaw is ψ.
-        self._dof_of_joint = np.empty(nv, dtype=int)
-        self._dof_of_joint[joints] = np.arange(self._offset, self._offset + joints.size)
-        if self._base is not None:
-            self._dof_of_joint[list(self._base)] = (0, 0, 1)
         self.reset()
 
     # -- run control -------------------------------------------------------------------------------
@@ -134,37 +115,11 @@ class Controller:
             con.reset()
 
     def _start(self, q: np.ndarray, dq: np.ndarray) -> None:
-        z, v = self._to_smoother(q, dq)
+        z, v = self.coordinates.to_smoother(q, dq, self._path)
         self.smoother.reset(z, v)
         self._started = True
         for con in self.constraints:  # the start velocity anchors the acceleration and jerk boxes
             con.observe(dq * self.dt)
-
-    def _to_smoother(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(position, velocity) (n,) in smoother coordinates [s, ψ, joints] of q, dq (nv,); fresh arrays."""
-        if self._base is None:
-            return q.copy(), dq.copy()
-        bx, by, byaw = self._base
-        yaw = float(q[byaw])
-        z, v = np.empty(self.smoother.n), np.empty(self.smoother.n)
-        z[0], z[1] = self._path, yaw
-        v[0], v[1] = math.cos(yaw) * dq[bx] + math.sin(yaw) * dq[by], dq[byaw]
-        z[2:], v[2:] = q[self._joints], dq[self._joints]
-        return z, v
-
-    def _target_velocity(self, q: np.ndarray, step: np.ndarray) -> np.ndarray:
-        """Smoother target velocity (n,) of the QP step (nv,) at q: ``_to_smoother(q, step / dt)[1]``, into a
-        reused buffer."""
-        v, dt = self._target, self.dt
-        if self._base is None:
-            np.divide(step, dt, out=v)
-            return v
-        bx, by, byaw = self._base
-        yaw = float(q[byaw])
-        v[0] = math.cos(yaw) * (float(step[bx]) / dt) + math.sin(yaw) * (float(step[by]) / dt)
-        v[1] = float(step[byaw]) / dt
-        np.divide(step[self._joints], dt, out=self._target_joints)
-        return v
 
     # -- the tick ----------------------------------------------------------------------------------
 
@@ -234,28 +189,16 @@ class Controller:
             qj = q[self._joints]
             np.minimum(self._q_min, qj, out=self._lower_joints)
             np.maximum(self._q_max, qj, out=self._upper_joints)
-            stopped = sm.follow(self._target_velocity(q, step), self._lower, self._upper,
-                                self._stop_guard if self._guards else None)
+            target = self.coordinates.target_velocity(q, step, self.dt, self._target)
+            stopped = sm.follow(target, self._lower, self._upper, self._stop_guard if self._guards else None)
             self.held += np.count_nonzero(stopped)  # a third of the cost of stopped.any()
         position, velocity = sm.position, sm.velocity
-        nv = self.robot.nv
-        q_cmd, dq_cmd = np.empty(nv), np.empty(nv)
-        q_cmd[self._joints] = position[self._offset:]
-        dq_cmd[self._joints] = velocity[self._offset:]
+        q_cmd, dq_cmd = self.coordinates.to_q(q, position, velocity, yaw_before, self._path)
         if base is None:
             wheels = np.zeros(2)
-        else:  # Python floats: numpy scalar arithmetic costs several times more
-            bx, by, byaw = base
-            path, yaw = float(position[0]), float(position[1])
-            ds = path - self._path
-            self._path = path
-            mid = 0.5 * (yaw_before + yaw)
-            q_cmd[bx] = float(q[bx]) + ds * math.cos(mid)
-            q_cmd[by] = float(q[by]) + ds * math.sin(mid)
-            q_cmd[byaw] = yaw
-            forward, yaw_rate = float(velocity[0]), float(velocity[1])
-            dq_cmd[bx], dq_cmd[by], dq_cmd[byaw] = forward * math.cos(yaw), forward * math.sin(yaw), yaw_rate
-            wheels = wheel_speeds(forward, yaw_rate, self._geometry)
+        else:
+            self._path = float(position[0])
+            wheels = wheel_speeds(float(velocity[0]), float(velocity[1]), self._geometry)
         step_cmd = dq_cmd * self.dt
         for con in self.constraints:
             con.observe(step_cmd)
@@ -275,11 +218,12 @@ class Controller:
         start[self._offset:] = self.robot.q[self._joints]
         reach = smoother.stop_reach()
         step = smoother.position - start
-        low, high = self._joint_ranges(step - reach, step + reach)
+        q = self.robot.q
+        low, high = self.coordinates.joint_ranges(q, step - reach, step + reach)
         guards = self._guards
         if all(con.surely_clear(self.robot, low, high) for con in guards):
             return None
-        path = self.robot.q + self._joint_path(smoother.stop_path() - start)
+        path = q + self.coordinates.joint_path(q, smoother.stop_path() - start)
         joints = None
         for con in guards:
             mask = con.stop_check(self.robot, path)
@@ -289,37 +233,8 @@ class Controller:
             return None
         self.guarded += 1
         brake = np.zeros(smoother.n, dtype=bool)
-        brake[self._dof_of_joint[joints]] = True
+        brake[self.coordinates.dof_of_joint[joints]] = True
         return brake
-
-    def _joint_path(self, path: np.ndarray) -> np.ndarray:
-        """Joint displacements (k, nv) of smoother displacements (k, n) along a path from the current position
-        (first row zero): the base moves along its path s, integrated over the heading at the midpoints as
-        ``_command`` does per tick."""
-        out = np.empty((path.shape[0], self.robot.nv))
-        out[:, self._joints] = path[:, self._offset:]
-        if self._base is not None:
-            bx, by, byaw = self._base
-            yaw = float(self.robot.q[byaw]) + path[:, 1]
-            ds, mid = np.diff(path[:, 0], prepend=0.0), 0.5 * (yaw + np.r_[yaw[0], yaw[:-1]])
-            out[:, bx], out[:, by] = np.cumsum(ds * np.cos(mid)), np.cumsum(ds * np.sin(mid))
-            out[:, byaw] = path[:, 1]
-        return out
-
-    def _joint_ranges(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint displacement ranges (nv,) of smoother displacement ranges [low, high] (n,): the base's path
-        range along its heading (x and y bounded apart, a conservative box), yaw and joints as they are."""
-        nv = self.robot.nv
-        low_q, high_q = np.empty(nv), np.empty(nv)
-        low_q[self._joints], high_q[self._joints] = low[self._offset:], high[self._offset:]
-        if self._base is not None:
-            bx, by, byaw = self._base
-            yaw = float(self.robot.q[byaw])
-            for i, axis in ((bx, math.cos(yaw)), (by, math.sin(yaw))):
-                a, b = axis * low[0], axis * high[0]
-                low_q[i], high_q[i] = min(a, b), max(a, b)
-            low_q[byaw], high_q[byaw] = low[1], high[1]
-        return low_q, high_q
 
     def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
         if q is None:  # the state itself is unusable: continue from the last command (or the model's q)

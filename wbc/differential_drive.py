@@ -7,13 +7,33 @@ The base frame has x forward and the wheels on its y axis. A planar base velocit
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wbc.robot import BaseGeometry
 
 
-def base_twist_from_world(yaw: float, dxy_yaw: np.ndarray) -> np.ndarray:
-    """Base-frame [forward, lateral, yaw rate] from world-frame [ẋ, ẏ, ψ̇], shape (3,) -> (3,)."""
+def heading(yaw: float) -> tuple[float, float]:
+    """The base's forward axis (cos ψ, sin ψ) in world axes at yaw ψ (rad)."""
+    return math.cos(yaw), math.sin(yaw)
+
+
+def to_forward(yaw: float, x: float, y: float) -> float:
+    """The forward component cos ψ·x + sin ψ·y of a world-frame planar vector (x, y) (a velocity or a step)."""
+    c, s = heading(yaw)
+    return c * x + s * y
+
+
+def to_world(yaw: float, forward: float) -> tuple[float, float]:
+    """The world-frame (x, y) of ``forward`` along the heading ψ: (forward·cos ψ, forward·sin ψ)."""
+    c, s = heading(yaw)
+    return forward * c, forward * s
+
+
+def base_twist_from_world(yaw: float | np.ndarray, dxy_yaw: np.ndarray) -> np.ndarray:
+    """Base-frame [forward, lateral, yaw rate] from world-frame [ẋ, ẏ, ψ̇]: yaw a float and (3,) -> (3,), or
+    yaw (k,) and (3, k) -> (3, k)."""
     c, s = np.cos(yaw), np.sin(yaw)
     dx, dy, dyaw = dxy_yaw
     return np.array([c * dx + s * dy, -s * dx + c * dy, dyaw])
@@ -21,7 +41,8 @@ def base_twist_from_world(yaw: float, dxy_yaw: np.ndarray) -> np.ndarray:
 
 def lateral_row(yaw: float) -> np.ndarray:
     """Row a (3,) with a·[ẋ, ẏ, ψ̇] = lateral velocity of the base in its own frame (must be 0)."""
-    return np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    c, s = heading(yaw)
+    return np.array([-s, c, 0.0])
 
 
 def wheel_speeds(forward: float, yaw_rate: float, base: BaseGeometry) -> np.ndarray:

@@ -41,6 +41,7 @@ from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.backends.open import open_backend
 from wbc.controller import Controller
 from wbc.controller_config import standard_constraints
+from wbc.differential_drive import base_twist_from_world, to_world
 from wbc.errors import ConfigError, InputError
 from wbc.ik import HandProblem
 from wbc.loop import LoopConfig, LoopResult, run_loop
@@ -136,8 +137,7 @@ class BaseDrive:
         heading = math.atan2(delta[1], delta[0]) if distance > 1e-3 else float(self.start[2])
         if abs(_wrap(heading - self.start[2])) > math.pi / 2:  # behind: back up rather than turn round
             heading, distance = _wrap(heading + math.pi), -distance
-        self._heading, self._direction = heading, np.array([math.cos(heading), math.sin(heading)]) * np.sign(
-            distance or 1.0)
+        self._heading, self._direction = heading, np.array(to_world(heading, float(np.sign(distance or 1.0))))
 
         def move(a: float, b: float, i: int) -> JointMove:
             return JointMove(np.array([a]), np.array([b]), share * lim.velocity[[i]], share * lim.acceleration[[i]],
@@ -492,8 +492,8 @@ def build_record(controller: ScenarioController, scene: Scene | None) -> RunReco
     if controller._base.size and n > 1:
         bx, by, byaw = controller._base
         world = np.gradient(q[:, [bx, by]], t, axis=0)
-        c, s = np.cos(q[:, byaw]), np.sin(q[:, byaw])
-        base_velocity = np.stack((c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1]), axis=1)
+        twist = base_twist_from_world(q[:, byaw], (world[:, 0], world[:, 1], np.zeros(n)))
+        base_velocity = np.stack((twist[0], twist[1]), axis=1)
     objects = {obj.name: np.array([r.get(f"object.{obj.name}", np.full(3, np.nan)) for r in rows]).reshape(n, 3)
                for obj in controller.scenario.objects}
     return RunRecord(t, list(robot.joint_names), q, np.array([r["q_command"] for r in rows]).reshape(n, robot.nq),

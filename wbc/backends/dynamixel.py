@@ -39,7 +39,7 @@ import numpy as np
 
 from wbc.backends.backend import Backend
 from wbc.backends.hardware import BUS_WATCHDOG_UNIT_MS, HardwareConfig, ServoMap, reply_timeout_ms
-from wbc.differential_drive import twist_from_wheel_speeds
+from wbc.differential_drive import to_world, twist_from_wheel_speeds
 from wbc.errors import InputError, LinkError
 from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState
@@ -218,7 +218,7 @@ class DynamixelBackend(Backend):
         twist = twist_from_wheel_speeds(wheel_speeds, self.robot.description.base)
         yaw = self._pose[2]
         q[self.base_index] = self._pose
-        dq[self.base_index] = (twist[0] * math.cos(yaw), twist[0] * math.sin(yaw), twist[1])
+        dq[self.base_index] = (*to_world(yaw, twist[0]), twist[1])
         if poll:
             self._poll_errors(port)
         faults = {name: bits for name, bits in self.servo_errors.items() if bits}
@@ -387,4 +387,4 @@ class DynamixelBackend(Backend):
         distance = base.wheel_radius * delta.mean()
         turn = base.wheel_radius * (delta[1] - delta[0]) / base.track_width
         heading = self._pose[2] + 0.5 * turn
-        self._pose += (distance * math.cos(heading), distance * math.sin(heading), turn)
+        self._pose += (*to_world(heading, distance), turn)

@@ -51,7 +51,7 @@ import numpy as np
 
 from wbc.backends.hardware import HardwareConfig, ServoMap
 from wbc.backends.mujoco_sim import MujocoBackend
-from wbc.differential_drive import wheel_speeds
+from wbc.differential_drive import to_forward, wheel_speeds
 from wbc.robot import RobotModel
 from wbc.state import Command
 
@@ -216,7 +216,7 @@ class MujocoPlant:
         # Wheel rotation that rolls the base from `before` to `after` (the inverse of the odometry).
         turn = after[2] - before[2]
         heading = before[2] + 0.5 * turn
-        distance = (after[0] - before[0]) * math.cos(heading) + (after[1] - before[1]) * math.sin(heading)
+        distance = to_forward(heading, after[0] - before[0], after[1] - before[1])
         base = self.robot.description.base
         half = 0.5 * base.track_width * turn
         self.wheel_angle += np.array([distance - half, distance + half]) / base.wheel_radius

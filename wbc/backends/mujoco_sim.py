@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from wbc.backends.backend import Backend
-from wbc.differential_drive import base_twist_from_world, twist_from_wheel_speeds
+from wbc.differential_drive import base_twist_from_world, to_world, twist_from_wheel_speeds
 from wbc.errors import ConfigError, InputError
 from wbc.robot import RobotModel
 from wbc.state import Command, Health, RobotState
@@ -338,7 +338,7 @@ class MujocoBackend(Backend):
         base_act = self._actuator[self.base_index]
         while self._steps < target:
             yaw = data.qpos[yaw_q]  # re-read each step: the world velocity turns with the base
-            data.ctrl[base_act] = (forward * np.cos(yaw), forward * np.sin(yaw), yaw_rate)
+            data.ctrl[base_act] = (*to_world(yaw, forward), yaw_rate)
             mujoco.mj_step(model, data)
             self._steps += 1
         if self._viewer is not None:

@@ -8,11 +8,10 @@ base step into a forward speed and a yaw rate, and those into wheel speeds (``di
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from wbc.constraints.constraint import Constraint, Rows
+from wbc.differential_drive import heading
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 
@@ -47,7 +46,8 @@ class NonHolonomicBase(Constraint):
     def compute_qp_equalities(self, robot: RobotModel, dt: float) -> Rows:
         yaw = self.yaw(robot)
         bx, by, _ = self._columns
-        self._eq[0, bx], self._eq[0, by] = -math.sin(yaw), math.cos(yaw)  # ``lateral_row``, without an array
+        c, s = heading(yaw)
+        self._eq[0, bx], self._eq[0, by] = -s, c  # ``lateral_row``, without an array
         return self._eq_rows
 
     def compute_qp_inequalities(self, robot: RobotModel, dt: float) -> Rows | None:
@@ -55,7 +55,7 @@ class NonHolonomicBase(Constraint):
             return None
         yaw = self.yaw(robot)
         bx, by, _ = self._columns
-        c, s = math.cos(yaw), math.sin(yaw)
+        c, s = heading(yaw)
         G = self._ineq  # only the heading columns change: rows ±(cos ψ, sin ψ)
         G[0, bx] = G[1, bx] = c
         G[2, bx] = G[3, bx] = -c

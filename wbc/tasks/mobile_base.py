@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from wbc.differential_drive import heading
 from wbc.errors import InputError
 from wbc.robot import RobotModel
 from wbc.tasks.task import (
@@ -80,7 +81,7 @@ class BaseTask(Task):
         if frame == "base":
             if yaw is None or not math.isfinite(yaw):
                 raise InputError(f"{self.name}.yaw = {yaw!r}: a finite yaw is needed with frame='base'")
-            c, s = math.cos(yaw), math.sin(yaw)
+            c, s = heading(yaw)
             v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
         elif frame != "world":
             raise InputError(f"{self.name}.frame = {frame!r}: expected 'world' or 'base'")
