@@ -135,7 +135,7 @@ def test_without_a_base_the_coordinates_are_q(robot, coords):
     z, v = plain.to_smoother(q, dq, 5.0)
     np.testing.assert_array_equal(z, q)
     np.testing.assert_array_equal(plain.target_velocity(q, dq, 0.5, np.empty(18)), 2.0 * dq)
-    q_cmd, dq_cmd = plain.to_q(q, z, v, 0.0, 0.0)
-    np.testing.assert_array_equal(q_cmd, q)
+    for ours, state in zip(plain.to_q(q, z, v, 0.0, 0.0), (q, dq), strict=True):
+        np.testing.assert_array_equal(ours, state)
     path = np.ones((3, 18))
     np.testing.assert_array_equal(plain.joint_path(q, path), path)

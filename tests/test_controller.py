@@ -314,13 +314,14 @@ def test_base_speed_box_is_the_largest_inside_the_wheel_limit(robot):
 def test_smoother_filter_holds_a_joint_the_qp_drives_into_its_limit(robot):
     """Without the joint-limit constraint the QP drives a joint toward a target past its limit: the smoother's
     position filter brakes it, the braked joint-ticks are counted in ``held`` and reported."""
-    from wbc.constraints import VelocityLimit
+    from wbc.constraints import NonHolonomicBase, VelocityLimit
 
     j = robot.joint_names.index("left_elbow_pitch")
     target = robot.q_home.copy()
     target[j] = robot.limits.q_max[j] + 0.5
     robot.update(robot.q_home)
-    ctl = Controller(robot, [PostureTask(robot, weight=1.0, gain=0.5, target=target)], [VelocityLimit(robot)], dt=DT)
+    ctl = Controller(robot, [PostureTask(robot, weight=1.0, gain=0.5, target=target)],
+                     [VelocityLimit(robot), NonHolonomicBase(robot)], dt=DT)
     commands = rollout(ctl, robot.q_home, 300)
     assert ctl.held > 0 and commands[-1].diagnostics["held"] == ctl.held
     assert max(cmd.q[j] for cmd in commands) <= robot.limits.q_max[j] + TOL
@@ -390,3 +391,15 @@ def test_a_failing_diagnostic_never_brakes(robot):
     assert all(not c.braking for c in commands) and ctl.failures == 0
     assert "diagnostic failure" in commands[0].diagnostics["diagnostics_error"]
     check_invariants(robot, q0, commands)
+
+
+def test_a_wheeled_base_without_the_non_holonomic_row_is_a_config_error(robot):
+    """The smoother moves the base along its heading only, so without ``NonHolonomicBase`` the QP's sideways base
+    steps would be dropped silently: the Controller refuses to be built, naming the missing constraint."""
+    from wbc.constraints import NonHolonomicBase, VelocityLimit
+
+    robot.update(robot.q_home)
+    tasks = [PostureTask(robot, weight=1.0, gain=0.5)]
+    with pytest.raises(ConfigError, match="NonHolonomicBase"):
+        Controller(robot, tasks, [VelocityLimit(robot)], dt=DT)
+    Controller(robot, tasks, [VelocityLimit(robot), NonHolonomicBase(robot, wheel_limits=False)], dt=DT)

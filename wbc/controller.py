@@ -46,9 +46,10 @@ from wbc.analysis.extended import conventional_and_proposed
 from wbc.analysis.similarity import major_axis, similarity_index
 from wbc.base_coordinates import BaseCoordinates
 from wbc.constraints.constraint import Constraint
+from wbc.constraints.nonholonomic import NonHolonomicBase
 from wbc.controller_config import ControllerConfig
 from wbc.differential_drive import wheel_speeds
-from wbc.errors import WbcError
+from wbc.errors import ConfigError, WbcError
 from wbc.qp import QP, RELAX_LEVELS
 from wbc.robot import RobotModel
 from wbc.smoothing import Smoother
@@ -68,6 +69,10 @@ class Controller:
             tasks' targets and weights may change between ticks too.
         dt, solver: override the config's values when given. config: ``ControllerConfig``.
 
+    Raises ``ConfigError`` if the robot has a three-joint wheeled base and no ``NonHolonomicBase`` among the
+    constraints: the smoother moves the base along its heading only, so the row is what keeps the QP's base step
+    one the command can carry out.
+
     Counters: ``ticks``, ``failures`` (braking ticks), ``relaxed`` (ticks that needed a relaxed QP),
     ``held`` (DoF-ticks braked by the smoother's filters), ``floored`` (ticks with a row floored at what the
     box can deliver, ``wbc.qp``), ``guarded`` (ticks on which the obstacle stop check braked DoFs).
@@ -83,6 +88,12 @@ class Controller:
         self.constraints = list(constraints)
         self.dt = self.config.dt
         self.coordinates = BaseCoordinates(robot)
+        if self.coordinates.base is not None and not any(isinstance(c, NonHolonomicBase) for c in self.constraints):
+            # The smoother moves the base along its heading only (``wbc.base_coordinates``): without the row, a
+            # sideways step of the QP would be dropped from the command without a word.
+            raise ConfigError("Controller: the robot has a wheeled base (robot.toml base = [x, y, yaw]) but the "
+                              "constraints have no NonHolonomicBase, so the QP could ask for sideways base steps "
+                              "the base cannot make; add wbc.constraints.NonHolonomicBase(robot)")
         coords = self.coordinates
         self._base, self._joints, self._offset = coords.base, coords.joints, coords.offset
         lim = robot.limits
