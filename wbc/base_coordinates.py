@@ -10,15 +10,18 @@ Maps (``BaseCoordinates``): a state (q, q̇) to z, ż (``to_smoother``); the QP'
 target velocity (``target_velocity``: its forward component along the current heading, the sideways part
 being zero under the ``NonHolonomicBase`` row); a smoother state back to the command (q, q̇) (``to_q``: the
 path step Δs integrated over the heading at the midpoint of the tick's yaws); paths and ranges of smoother
-displacements to q-space (``joint_path``, ``joint_ranges``), and the smoother DoF that each joint moves with
-(``dof_of_joint``).
+displacements to q-space (``joint_path``, ``joint_ranges``, ``stop_box``), and the smoother DoF that each
+joint moves with (``dof_of_joint``).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from wbc.differential_drive import base_speed_limits, heading, to_forward, to_world
+import numpy as np
+from numba import njit
+
+from wbc.differential_drive import base_speed_limits, to_forward, to_world
 from wbc.robot import RobotModel
 
 
@@ -47,6 +50,9 @@ class BaseCoordinates:
         self.dof_of_joint[joints] = np.arange(self.offset, self.n)
         if self.base is not None:
             self.dof_of_joint[list(self.base)] = (0, 0, 1)
+        # ``joint_ranges_of``'s index arrays
+        self._base_index = np.array(self.base if self.base is not None else (), dtype=np.int64)
+        self._joint_index = joints.astype(np.int64)
 
     def limits(self, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The smoother's velocity, acceleration and jerk limits (n,) each from robot.toml's: with a base, the
@@ -116,15 +122,41 @@ class BaseCoordinates:
             out[:, byaw] = path[:, 1]
         return out
 
+    def stop_box(self, q: np.ndarray, start: np.ndarray, position: np.ndarray, lowest: np.ndarray,
+                 highest: np.ndarray, travel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint displacement ranges (nv,) each from q (nv,) that hold a stop starting at ``position`` (n,), whose
+        lowest and highest positions are ``lowest``, ``highest`` (n,) and whose travel is at most ``travel`` (n,),
+        the displacements counted from ``start`` (n,), q's coordinates: the yaw and the joints by the extrema
+        (their configuration is their position); the base's path by ``position`` ± its travel, since x and y
+        integrate the path along a turning heading, so that only the distance travelled bounds their motion
+        (``joint_ranges`` then spreads it on x and y)."""
+        low, high = lowest - start, highest - start
+        if self.base is not None:
+            step = position[0] - start[0]
+            low[0], high[0] = step - travel[0], step + travel[0]
+        return self.joint_ranges(q, low, high)
+
     def joint_ranges(self, q: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Joint displacement ranges (nv,) each of smoother displacement ranges [low, high] (n,) at q (nv,): the
-        base's path range along the heading of q (x and y bounded apart), yaw and joints as they are."""
-        low_q, high_q = np.empty(self.nv), np.empty(self.nv)
-        low_q[self.joints], high_q[self.joints] = low[self.offset:], high[self.offset:]
-        if self.base is not None:
-            bx, by, byaw = self.base
-            for i, axis in zip((bx, by), heading(float(q[byaw])), strict=True):
-                a, b = axis * low[0], axis * high[0]
-                low_q[i], high_q[i] = min(a, b), max(a, b)
-            low_q[byaw], high_q[byaw] = low[1], high[1]
-        return low_q, high_q
+        base's path range along the heading of q (x and y bounded apart), yaw and joints as they are
+        (``joint_ranges_of``)."""
+        yaw = float(q[self.base[2]]) if self.base is not None else 0.0
+        return joint_ranges_of(yaw, low, high, self._base_index, self._joint_index, self.offset,
+                               np.empty(self.nv), np.empty(self.nv))
+
+
+@njit(cache=True)
+def joint_ranges_of(yaw: float, low: np.ndarray, high: np.ndarray, base: np.ndarray, joints: np.ndarray,
+                    offset: int, low_q: np.ndarray, high_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``BaseCoordinates.joint_ranges``: the ranges [low, high] (n,) of smoother displacements as joint ranges
+    ``low_q``, ``high_q`` (nv,) (written and returned) at base yaw ``yaw`` (rad), with ``base`` the (x, y, ψ)
+    joint indices (3,) (or (0,) without a base), ``joints`` (n − offset,) the other joints' indices. The path
+    range [low_0, high_0] goes along the heading, x and y bounded apart."""
+    for k in range(joints.size):
+        low_q[joints[k]], high_q[joints[k]] = low[offset + k], high[offset + k]
+    if base.size == 3:
+        for i, axis in ((base[0], math.cos(yaw)), (base[1], math.sin(yaw))):
+            a, b = axis * low[0], axis * high[0]
+            low_q[i], high_q[i] = (b if b < a else a), (b if b > a else a)  # min(a, b), max(a, b)
+        low_q[base[2]], high_q[base[2]] = low[1], high[1]
+    return low_q, high_q

@@ -224,20 +224,22 @@ class Controller:
         """The smoother's guard (``wbc.smoothing``): the DoFs (mask (n,)) to brake so that every stop check
         accepts the time-optimal stop from the smoother's state, None if they all do. The checks work from the
         measured q, so the joints' displacements are taken from it (the base's path from ``start`` (n,), the
-        previous command); a cheap excursion box first, then samples of the stop itself."""
+        previous command). The stop's excursions lie in a box, first the cheap one of ``stop_reach`` (a bound on
+        each DoF's travel), then, for what that leaves, the stop's exact extrema (the base's path still by its
+        travel, ``BaseCoordinates.stop_box``); the pairs no box clears are checked at samples of the stop."""
         start = start.copy()
-        start[self._offset:] = self.robot.q[self._joints]
-        reach = smoother.stop_reach()
-        step = smoother.position - start
         q = self.robot.q
-        low, high = self.coordinates.joint_ranges(q, step - reach, step + reach)
-        guards = self._guards
-        if all(con.surely_clear(self.robot, low, high) for con in guards):
+        start[self._offset:] = q[self._joints]
+        position, reach = smoother.position, smoother.stop_reach()
+        unclear = self._unclear_pairs(q, start, position, position - reach, position + reach, reach)
+        if unclear:
+            unclear = self._unclear_pairs(q, start, position, *smoother.stop_extrema(), reach)
+        if not unclear:
             return None
         path = q + self.coordinates.joint_path(q, smoother.stop_path() - start)
         joints = None
-        for con in guards:
-            mask = con.stop_check(self.robot, path)
+        for con, pairs in unclear:
+            mask = con.stop_check(self.robot, path, pairs)
             if mask is not None:
                 joints = mask if joints is None else joints | mask
         if joints is None:
@@ -246,6 +248,14 @@ class Controller:
         brake = np.zeros(smoother.n, dtype=bool)
         brake[self.coordinates.dof_of_joint[joints]] = True
         return brake
+
+    def _unclear_pairs(self, q: np.ndarray, start: np.ndarray, position: np.ndarray, lowest: np.ndarray,
+                       highest: np.ndarray, travel: np.ndarray) -> list[tuple[Constraint, np.ndarray]]:
+        """The guards with pairs that the box of a stop (``BaseCoordinates.stop_box``, the same arguments) does not
+        clear, each with those pairs (``ObstacleConstraint.stop_pairs``)."""
+        low, high = self.coordinates.stop_box(q, start, position, lowest, highest, travel)
+        unclear = [(con, con.stop_pairs(self.robot, low, high)) for con in self._guards]
+        return [(con, pairs) for con, pairs in unclear if pairs.size]
 
     def _brake(self, q: np.ndarray | None, state: RobotState) -> Command:
         if q is None:  # the state itself is unusable: continue from the last command (or the model's q)

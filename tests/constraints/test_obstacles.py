@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from wbc.analysis.penalties import PenaltyParameters, motion_obstacle_weights, obstacle_potential_gradient
-from wbc.constraints.obstacles import LEVER_LENGTH, ObstacleConstraint
+from wbc.constraints.obstacles import ObstacleConstraint, pair_levers
 from wbc.errors import ConfigError
 from wbc.obstacles import Obstacle, load_obstacles
 from wbc.scene import Scene
@@ -171,8 +171,8 @@ def test_pairs_inside_the_stop_distance_get_a_recovery_cost_not_a_row(robot):
 
 
 def test_the_cheap_stop_test_never_clears_a_stop_that_could_reach_past_the_cutoff(robot):
-    """A pair beyond the scene's cutoff is not in the query: the cheap test clears a stop only if no point can
-    move farther than the cutoff less d_s (``LEVER_LENGTH`` per unit of joint motion)."""
+    """A pair beyond the scene's cutoff is not in the query: the box clears it only if its levers (``pair_levers``)
+    cannot bring it from the cutoff to within d_s."""
     far = Obstacle("far_ball", "sphere", np.array([1.5, 0.0, 1.0]), np.array([0.05]))
     con = ObstacleConstraint(Scene(robot, [far], self_collision=False), self_collision=False)
     robot.update(robot.q_home)
@@ -180,5 +180,7 @@ def test_the_cheap_stop_test_never_clears_a_stop_that_could_reach_past_the_cutof
     small = np.full(robot.nv, 1e-4)
     assert con.surely_clear(robot, -small, small)
     big = np.zeros(robot.nv)
-    big[3] = (con.scene.cutoff - con.d_s) / LEVER_LENGTH  # one hip joint, far enough to cross the cutoff
+    lever = pair_levers(con.scene)[:, 3].max()
+    big[3] = (con.scene.cutoff - con.d_s) / lever  # one hip joint, far enough to cross the cutoff
     assert not con.surely_clear(robot, -big, big)
+    assert con.stop_pairs(robot, -big, big).size > 0

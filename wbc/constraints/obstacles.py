@@ -34,16 +34,30 @@ never asks more than a, and the brake uses a_b = ξ²/(2(d_i − d_stop)) ≤ a/
 nor the jerk-limited command can follow, and a pair entering d_i at the brakeable speed left the QP
 infeasible. A row that the joints' velocity limits could not make bind (h ≥ Σ|∂d/∂q_i|·v_max,i·dt) is left out.
 
-Stop check (``stop_check``): the rows shape the QP's step, but the jerk-limited command can lag it, and a
-QP whose rows were floored at what the acceleration box can do (``wbc.qp``) asks no more than the joints
-have. The distance itself is held on the command: the controller's smoother asks, for its candidate state,
-whether the time-optimal stop from it keeps every pair at its stop floor, d_s + ``SAMPLING_MARGIN`` (or the
-pair's own distance if it is already closer: no closer than now). First by a linear bound over a box that
-holds the stop's per-joint excursions, with a curvature allowance (``surely_clear``: cheap, conservative),
-else by the exact distances at samples of the stop itself (``stop_check``; linearised at the measured q, a
-0.4 rad stop of a hand toward the torso was predicted 12 mm farther than it came, and a box of the joints'
-extrema counts opposing motions of hip and arm as if they added up). If not, the joints that move the
-failing pairs brake (``wbc.smoothing``, guard), so by induction the command never comes closer than d_s.
+Stop check (the guard): the rows shape the QP's step, but the jerk-limited command can lag it, and a QP
+whose rows were floored at what the acceleration box can do (``wbc.qp``) asks no more than the joints have.
+The distance itself is held on the command: the controller's smoother asks, for its candidate state, whether
+the time-optimal stop from it keeps every pair at its stop floor, d_s + ``SAMPLING_MARGIN`` (or the pair's own
+distance if it is already closer: no closer than now). Per pair, in two stages:
+
+1. ``stop_pairs``, the box: the stop's joint excursions lie in a box [low, high] around the measured q. A pair
+   is cleared if one of two lower bounds on its distance over the box keeps the floor: the linear bound
+   d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i) less a curvature allowance (as the guard always had), or the
+   motion bound d − Σ_i λ_i·max(|low_i|, |high_i|), λ_i the pair's lever of joint i (``pair_levers``: no point
+   of either geom moves relative to the other by more than λ_i per unit of joint i, in any configuration, so
+   the signed distance of the two convex geoms drops by at most that). A pair beyond the scene's cutoff has no
+   row in the query and d ≥ cutoff, so the motion bound with d = cutoff is what clears it.
+2. ``stop_check``, the samples: the pairs the box does not clear are measured exactly (one ``mj_kinematics``
+   per sample and one ``mj_geomDistance`` per such pair, on the scene's model) at samples of the stop itself
+   (linearised at the measured q, a 0.4 rad stop of a hand toward the torso was predicted 12 mm farther than
+   it came, and a box of the joints' extrema counts opposing motions of hip and arm as if they added up).
+
+A pair fails if a sample comes below its floor; the joints that move the failing pairs then brake
+(``wbc.smoothing``, guard). What it guarantees: the pairs the box clears keep their floor over the whole box,
+the others keep it at every sample (``SAMPLING_MARGIN`` covering the dips between samples), so the accepted
+stop keeps every pair at d_s; a braked step's stop is checked the same way, and failing everything the command
+continues the stop accepted on the previous tick. By induction the command never comes closer than d_s from a
+start outside it, and a pair starting inside comes no closer.
 
 Metric: the motion-based obstacle weights o_i = 1 + |∇F_i| unless joint i last moved so as to lower the
 potential F = Σ f(d) (then 1; a resting joint keeps its weight, ``REST_PRODUCT``; method.md 5, P eqs 19-22),
@@ -54,7 +68,9 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
+from numba import njit
 
 from wbc.analysis.penalties import PenaltyParameters, motion_weights_from_gradient, obstacle_gradient
 from wbc.braking import brakeable_step
@@ -77,9 +93,6 @@ SAMPLING_MARGIN = 1e-3
 # The length (m) that scales the curvature allowance of ``surely_clear``: a point at 1 m from a joint's axis
 # moves off its tangent by ½·θ² m over θ rad. The exact check follows wherever the allowance does not clear.
 CURVATURE_LENGTH = 1.0
-# The farthest a robot point lies from any joint axis (m; 1 for the base's slides): a joint displacement δ moves
-# no point by more than this times |δ|, which bounds the approach of pairs beyond the cutoff (``surely_clear``).
-LEVER_LENGTH = 1.5
 
 
 def check_parameters(influence_distance: float, stop_distance: float, gain: float, deceleration: float,
@@ -138,6 +151,16 @@ class ObstacleConstraint(Constraint):
         self._v_max = scene.robot.limits.velocity
         self._a_max = scene.robot.limits.acceleration
         self._labels = [f"{a}|{b}" for a, b in scene.pairs]
+        # The box stage (``stop_pairs``): each selected pair's levers as a row of the distinct lever rows.
+        levers = pair_levers(scene)
+        self._lever_rows, self._lever_of_pair = np.unique(levers, axis=0, return_inverse=True)
+        self._lever_of_pair = self._lever_of_pair.reshape(-1)
+        self._motion, self._allowance = np.empty(self._lever_rows.shape[0]), np.empty(self._lever_rows.shape[0])
+        self._unclear = np.empty(len(scene.pairs), dtype=bool)
+        # The sample stage (``stop_check``): the pairs' geom ids on the scene's model, and a data of its own.
+        model = scene.model
+        self._geoms = [(model.geom(a).id, model.geom(b).id) for a, b in scene.pairs]
+        self._check_data = mujoco.MjData(model)
         self._dt = None
         self._zero = np.array(0.0)
         self._gradient, self._weight = np.empty(scene.robot.nv), np.empty(scene.robot.nv)  # the metric's buffers
@@ -261,37 +284,50 @@ class ObstacleConstraint(Constraint):
         pair's own distance if it is already closer."""
         return np.minimum(dist, self.d_s + SAMPLING_MARGIN) - STOP_TOLERANCE
 
-    def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
-        """Whether every pair surely keeps its stop floor (``_stop_floor``) for any joint displacement in the box
-        [``low``, ``high``] (nv,) from robot.q: the linear bound d + Σ_i min(∂d/∂q_i·low_i, ∂d/∂q_i·high_i),
-        less the curvature allowance ½·``CURVATURE_LENGTH``·E² with E = Σ_i max(|low_i|, |high_i|), at or above
-        it; and E·``LEVER_LENGTH`` within the scene's cutoff less d_s, so no pair beyond the cutoff (unseen
-        here) can come within d_s either (the cheap test before ``stop_check``)."""
-        excursion = float(np.maximum(np.abs(low), np.abs(high)).sum())
-        if excursion * LEVER_LENGTH >= self.scene.cutoff - self.d_s - SAMPLING_MARGIN:
-            return False
-        _, dist, jac = self._pairs(robot)
-        if dist.size == 0:
-            return True
-        worst = dist + np.minimum(jac * low, jac * high).sum(axis=1)
-        worst -= 0.5 * CURVATURE_LENGTH * excursion * excursion
-        return bool(np.all(worst >= self._stop_floor(dist)))
-
-    def stop_check(self, robot: RobotModel, path: np.ndarray) -> np.ndarray | None:
-        """None if every pair keeps its stop floor (``_stop_floor``, of d at robot.q) at each configuration (row)
-        of ``path`` (k, nq), samples of a stop, measured exactly (``Scene.pair_distances``); else the mask (nv,) of the
-        joints that move the pairs that do not (every joint if such a pair is beyond the cutoff at robot.q)."""
+    def stop_pairs(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """The indices (into ``scene.pairs``) of this constraint's pairs that the box [``low``, ``high``] (nv,) of
+        joint displacements from robot.q does not clear (module docstring, stage 1; ``stop_box_unclear``)."""
         query = self.distances(robot)
-        floor = self._stop_floor(query.distance)  # d is +inf beyond the cutoff: the floor there is d_s
-        ahead = np.min([self.scene.pair_distances(q) for q in path], axis=0)
-        failing = self._selected & (ahead < floor)
+        stop_box_unclear(query.active, query.active_distance, query.active_jacobian, self._selected,
+                         self._lever_rows, self._lever_of_pair, low, high, self.scene.cutoff,
+                         self.d_s + SAMPLING_MARGIN, STOP_TOLERANCE, CURVATURE_LENGTH, self._motion,
+                         self._allowance, self._unclear)
+        return np.flatnonzero(self._unclear)
+
+    def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
+        """Whether the box [``low``, ``high``] (nv,) clears every pair (``stop_pairs`` is empty)."""
+        return self.stop_pairs(robot, low, high).size == 0
+
+    def stop_check(self, robot: RobotModel, path: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray | None:
+        """None if each of ``pairs`` (indices into ``scene.pairs``; default: all of this constraint's) keeps its
+        stop floor (``_stop_floor``) at each configuration (row) of ``path`` (k, nq), samples of a stop; else the
+        mask (nv,) of the joints that move the pairs that do not (every joint if such a pair is beyond the
+        cutoff at robot.q). Distances are measured exactly (``mj_geomDistance`` up to the cutoff, module
+        docstring), at robot.q too for the floor: the same collider on both sides, so that a pair already
+        closer than d_s and not moving reads as no closer."""
+        query = self.distances(robot)
+        pairs = self.pairs if pairs is None else pairs
+        geoms = [self._geoms[p] for p in pairs.tolist()]
+        floor = self._stop_floor(self._exact(robot.q, geoms))  # the cutoff beyond it: the floor there is d_s
+        ahead = np.full(pairs.size, np.inf)
+        for q in path:
+            np.minimum(ahead, self._exact(q, geoms), out=ahead)
+        failing = ahead < floor
         if not failing.any():
             return None
-        rows = np.flatnonzero(failing)
+        rows = pairs[failing]
         active = np.flatnonzero(np.isin(query.active, rows))
         if active.size < rows.size:  # a failing pair has no Jacobian here: stop everything
             return np.ones(robot.nv, dtype=bool)
         return np.any(query.active_jacobian[active] != 0.0, axis=0)
+
+    def _exact(self, q: np.ndarray, geoms: list[tuple[int, int]]) -> np.ndarray:
+        """Signed distances (k,) (m, at most the cutoff) of the k geom pairs ``geoms`` at q (nq,): one
+        ``mj_kinematics`` on the constraint's own data of the scene's model, one ``mj_geomDistance`` per pair."""
+        model, data, cutoff = self.scene.model, self._check_data, self.scene.cutoff
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        return np.array([mujoco.mj_geomDistance(model, data, a, b, cutoff, None) for a, b in geoms])
 
     def minimum_distance(self, robot: RobotModel) -> float:
         """Smallest signed distance over this constraint's pairs, m (inf if none is within the cutoff)."""
@@ -304,3 +340,88 @@ class ObstacleConstraint(Constraint):
     def reset(self) -> None:
         self._last_step = None
         self._query = None
+
+
+@njit(cache=True)
+def stop_box_unclear(active: np.ndarray, distance: np.ndarray, jacobian: np.ndarray, selected: np.ndarray,
+                     lever_rows: np.ndarray, lever_of_pair: np.ndarray, low: np.ndarray, high: np.ndarray,
+                     cutoff: float, floor: float, tolerance: float, curvature: float, motion: np.ndarray,
+                     allowance: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The pairs the box [``low``, ``high``] (nv,) of joint displacements does not clear (module docstring, stage
+    1), as a mask ``out`` (P,), returned.
+
+    ``active`` (K,), ``distance`` (K,) (m) and ``jacobian`` (K, nv): the query's pairs within ``cutoff`` (m);
+    ``selected`` (P,): the pairs checked (the others are never unclear); ``lever_rows`` (U, nv) (m per unit of
+    each joint) and ``lever_of_pair`` (P,): each pair's levers (``pair_levers``); ``floor``: d_s plus the
+    sampling margin (m), lowered to a pair's own distance if it is closer, less ``tolerance`` (m);
+    ``curvature``: the length (m) of the allowance ½·curvature·E², E = Σ_i max(|low_i|, |high_i|) over the
+    joints that move the pair (lever > 0: the others leave its distance as it is, to every order). ``motion``,
+    ``allowance`` (U,): scratch, each lever row's largest relative motion over the box and its allowance (m).
+    A NaN box clears nothing (every test is written as "not cleared unless the bound holds")."""
+    nv = low.size
+    for u in range(lever_rows.shape[0]):
+        m = e = 0.0
+        for i in range(nv):
+            if lever_rows[u, i] > 0.0:
+                x = max(abs(low[i]), abs(high[i]))
+                m += lever_rows[u, i] * x
+                e += x
+        motion[u], allowance[u] = m, 0.5 * curvature * e * e
+    beyond = floor - tolerance  # the floor of a pair at or beyond the cutoff, where d ≥ cutoff
+    for p in range(selected.size):
+        out[p] = selected[p] and not cutoff - motion[lever_of_pair[p]] >= beyond
+    for r in range(active.size):
+        p = active[r]
+        if not selected[p]:
+            continue
+        d = distance[r]
+        keep = min(d, floor) - tolerance
+        worst = d
+        for i in range(nv):
+            worst += min(jacobian[r, i] * low[i], jacobian[r, i] * high[i])
+        u = lever_of_pair[p]
+        out[p] = not (worst - allowance[u] >= keep or d - motion[u] >= keep)
+    return out
+
+
+def pair_levers(scene: Scene) -> np.ndarray:
+    """Levers (P, nv) (m per unit of joint, 1 for a slide) of the scene's pairs: over any configuration, a unit
+    motion of joint i moves no point of pair p's geom a relative to its geom b by more than levers[p, i].
+
+    For a geom g on a body below a hinge, a point of g lies within |anchor offset| + Σ|body offsets| along the
+    chain + |geom offset| + its bounding radius (``geom_rbound``) of the joint's anchor (the triangle inequality
+    over the kinematic chain, every offset fixed in its parent's frame; an anchor off its body's origin moves
+    that body's origin by up to twice its offset); a slide moves it by 1 per metre. A joint moving both geoms
+    of a pair moves them together, which leaves their distance as it is: lever 0. Needs hinge and slide
+    joints only (one DoF each, in the robot's v order); ``ConfigError`` otherwise."""
+    m = scene.model
+    nv = scene.robot.nv
+    hinge, slide = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
+    if m.nv != nv or any(int(t) not in (hinge, slide) for t in m.jnt_type):
+        raise ConfigError("ObstacleConstraint: the stop check's levers need hinge and slide joints only, one per "
+                          "DoF of the robot")
+    # each body's bound of its origin's offset from its parent's, and its joints
+    offset = np.linalg.norm(m.body_pos, axis=1)
+    joints: list[list[int]] = [[] for _ in range(m.nbody)]
+    for j in range(m.njnt):
+        body = int(m.jnt_bodyid[j])
+        joints[body].append(j)
+        offset[body] += 2.0 * float(np.linalg.norm(m.jnt_pos[j]))
+
+    def geom_levers(g: int) -> np.ndarray:
+        out = np.zeros(nv)
+        reach = float(np.linalg.norm(m.geom_pos[g])) + float(m.geom_rbound[g])  # from its body's origin
+        body = int(m.geom_bodyid[g])
+        while body != 0:
+            for j in joints[body]:
+                dof = int(m.jnt_dofadr[j])
+                out[dof] = 1.0 if int(m.jnt_type[j]) == slide else reach + float(np.linalg.norm(m.jnt_pos[j]))
+            reach += offset[body]
+            body = int(m.body_parentid[body])
+        return out
+
+    levers = np.zeros((len(scene.pairs), nv))
+    for p, (a, b) in enumerate(scene.pairs):
+        la, lb = geom_levers(m.geom(a).id), geom_levers(m.geom(b).id)
+        levers[p] = np.where((la > 0) & (lb > 0), 0.0, la + lb)
+    return levers
