@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from wbc.base_coordinates import BaseCoordinates
+from wbc.base_coordinates import BaseCoordinates, joint_ranges_of
 from wbc.differential_drive import base_speed_limits, base_twist_from_world, lateral_row, to_forward, to_world
 
 BASE, JOINTS = (0, 1, 2), slice(3, 18)
@@ -107,6 +107,23 @@ def test_maps_equal_the_former_controller_methods_bit_for_bit(coords, seed):
     low = -np.abs(rng.normal(size=17))
     high = np.abs(rng.normal(size=17))
     for ours, former in zip(coords.joint_ranges(q, low, high), former_joint_ranges(q, low, high), strict=True):
+        np.testing.assert_array_equal(ours, former)
+    python = joint_ranges_of.py_func(float(q[2]), low, high, np.array(BASE), np.arange(3, 18), 2, np.empty(18),
+                                     np.empty(18))
+    for ours, py in zip(coords.joint_ranges(q, low, high), python, strict=True):
+        np.testing.assert_array_equal(ours, py)
+
+
+def test_stop_box_holds_the_extrema_and_the_base_path_by_its_travel(coords):
+    rng = np.random.default_rng(3)
+    q, start, position = rng.normal(size=18), rng.normal(size=17), rng.normal(size=17)
+    lowest, highest = position - rng.uniform(0, 0.1, 17), position + rng.uniform(0, 0.1, 17)
+    travel = rng.uniform(0.1, 0.2, 17)
+    low, high = coords.stop_box(q, start, position, lowest, highest, travel)
+    step = position[0] - start[0]
+    expected = former_joint_ranges(q, np.r_[step - travel[0], lowest[1:] - start[1:]],
+                                   np.r_[step + travel[0], highest[1:] - start[1:]])
+    for ours, former in zip((low, high), expected, strict=True):
         np.testing.assert_array_equal(ours, former)
 
 

@@ -217,8 +217,8 @@ class Controller:
 
     @property
     def _guards(self) -> list[Constraint]:
-        """The constraints with a stop check (``ObstacleConstraint.stop_check``)."""
-        return [con for con in self.constraints if hasattr(con, "stop_check")]
+        """The constraints with a stop check (``ObstacleConstraint.stop_pairs`` and ``stop_check``)."""
+        return [con for con in self.constraints if hasattr(con, "stop_pairs")]
 
     def _stop_guard(self, smoother: Smoother, start: np.ndarray) -> np.ndarray | None:
         """The smoother's guard (``wbc.smoothing``): the DoFs (mask (n,)) to brake so that every stop check

@@ -178,9 +178,8 @@ def test_the_cheap_stop_test_never_clears_a_stop_that_could_reach_past_the_cutof
     robot.update(robot.q_home)
     assert con.distances(robot).active.size == 0
     small = np.full(robot.nv, 1e-4)
-    assert con.surely_clear(robot, -small, small)
+    assert con.stop_pairs(robot, -small, small).size == 0
     big = np.zeros(robot.nv)
     lever = pair_levers(con.scene)[:, 3].max()
     big[3] = (con.scene.cutoff - con.d_s) / lever  # one hip joint, far enough to cross the cutoff
-    assert not con.surely_clear(robot, -big, big)
     assert con.stop_pairs(robot, -big, big).size > 0

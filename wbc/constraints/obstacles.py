@@ -90,7 +90,7 @@ STOP_TOLERANCE = 1e-9
 # The stop check samples the stop (``Smoother.stop_path``, ~40 ms apart) and can miss a dip between samples;
 # measured: 0.2 mm below the samples' minimum on a base turning at 0.7 rad/s. The check keeps this much more (m).
 SAMPLING_MARGIN = 1e-3
-# The length (m) that scales the curvature allowance of ``surely_clear``: a point at 1 m from a joint's axis
+# The length (m) that scales the curvature allowance of ``stop_pairs``: a point at 1 m from a joint's axis
 # moves off its tangent by ½·θ² m over θ rad. The exact check follows wherever the allowance does not clear.
 CURVATURE_LENGTH = 1.0
 
@@ -293,10 +293,6 @@ class ObstacleConstraint(Constraint):
                          self.d_s + SAMPLING_MARGIN, STOP_TOLERANCE, CURVATURE_LENGTH, self._motion,
                          self._allowance, self._unclear)
         return np.flatnonzero(self._unclear)
-
-    def surely_clear(self, robot: RobotModel, low: np.ndarray, high: np.ndarray) -> bool:
-        """Whether the box [``low``, ``high``] (nv,) clears every pair (``stop_pairs`` is empty)."""
-        return self.stop_pairs(robot, low, high).size == 0
 
     def stop_check(self, robot: RobotModel, path: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray | None:
         """None if each of ``pairs`` (indices into ``scene.pairs``; default: all of this constraint's) keeps its
