@@ -294,15 +294,14 @@ class ObstacleConstraint(Constraint):
                          self._allowance, self._unclear)
         return np.flatnonzero(self._unclear)
 
-    def stop_check(self, robot: RobotModel, path: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray | None:
-        """None if each of ``pairs`` (indices into ``scene.pairs``; default: all of this constraint's) keeps its
+    def stop_check(self, robot: RobotModel, path: np.ndarray, pairs: np.ndarray) -> np.ndarray | None:
+        """None if each of ``pairs`` (K,) (indices into ``scene.pairs``, from ``stop_pairs``) keeps its
         stop floor (``_stop_floor``) at each configuration (row) of ``path`` (k, nq), samples of a stop; else the
         mask (nv,) of the joints that move the pairs that do not (every joint if such a pair is beyond the
         cutoff at robot.q). Distances are measured exactly (``mj_geomDistance`` up to the cutoff, module
         docstring), at robot.q too for the floor: the same collider on both sides, so that a pair already
         closer than d_s and not moving reads as no closer."""
         query = self.distances(robot)
-        pairs = self.pairs if pairs is None else pairs
         geoms = [self._geoms[p] for p in pairs.tolist()]
         floor = self._stop_floor(self._exact(robot.q, geoms))  # the cutoff beyond it: the floor there is d_s
         ahead = np.full(pairs.size, np.inf)
