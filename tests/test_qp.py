@@ -3,17 +3,31 @@ failures reported rather than raised, violation within the 1e-6 tolerance."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from tests.conftest import random_q
 from tests.tasks.helpers import every_task, set_targets
-from wbc.bounds import merge_bounds
+from wbc.bounds import intersect_box, merge_bounds
 from wbc.constraints import JointLimitConstraint
 from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
-from wbc.qp import FLOOR_ROOM, FLOOR_SHARE, QP
+from wbc.qp import (
+    FLOOR_ROOM,
+    FLOOR_SHARE,
+    QP,
+    add_diagonal,
+    add_least_squares,
+    add_regulariser,
+    clip_to_box,
+    finite_data,
+    row_violation,
+    solver_box_and_floors,
+    stack_rows,
+)
 from wbc.solvers import INF, SOLVERS, make_solver
 from wbc.tasks import FrameTask, PostureTask
 from wbc.tasks.task import Objective, Task
@@ -221,8 +235,9 @@ def test_row_bounds_follow_the_row_counts_across_builds():
         con.eq = Rows(rng.standard_normal((m_eq, 2)), rng.standard_normal(m_eq)) if m_eq else None
         box = Box(np.array([-5.0, -np.inf]), np.array([5.0, np.inf]))  # the second variable unbounded
         qp.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
-        np.testing.assert_array_equal(qp._lo[:m_in], -INF)
-        np.testing.assert_array_equal(qp._lo[m_in:m_in + m_eq], qp.b)
+        lower = qp._bl[2:]  # the rows' lower bounds, after the box's
+        np.testing.assert_array_equal(lower[:m_in], -INF)
+        np.testing.assert_array_equal(lower[m_in:m_in + m_eq], qp.b)
         np.testing.assert_array_equal(qp.h, np.full(m_in, 1e6))
         fresh = QP(2)
         fresh.build(None, [Target(np.full(2, 0.5))], [con, box], 0.01)
@@ -230,8 +245,9 @@ def test_row_bounds_follow_the_row_counts_across_builds():
         assert (result.ok, result.status, result.violation) == (expected.ok, expected.status, expected.violation)
         np.testing.assert_array_equal(result.x, expected.x)
         assert qp.violation(result.x) == fresh.violation(result.x)
-        np.testing.assert_array_equal(qp._bl_k, np.r_[-5.0, -INF, qp._lo[:m_in + m_eq]])  # what the solver read
-        np.testing.assert_array_equal(qp._bu_k, np.r_[5.0, INF, qp._up[:m_in + m_eq]])
+        k = 2 + m_in + m_eq  # what the solver read
+        np.testing.assert_array_equal(qp._bl[:k], np.r_[-5.0, -INF, lower[:m_in + m_eq]])
+        np.testing.assert_array_equal(qp._bu[:k], np.r_[5.0, INF, qp.h, qp.b])
 
 
 def test_violation_is_the_largest_of_the_box_the_rows_and_both_signs_of_the_equalities():
@@ -326,8 +342,8 @@ class Dense(Task):
 @pytest.mark.parametrize("gain_cap", [None, 0.25])
 @pytest.mark.parametrize("weighting", [False, True])
 def test_build_sums_the_factored_terms_as_the_dense_ones(robot, gain_cap, weighting):
-    """Least-squares rows stacked over more rows than the first buffer holds, diagonal terms, a dense one;
-    LM damping on some; the gain cap scaling the linear terms of the tasks above it."""
+    """Least-squares terms, diagonal terms, a dense one; LM damping on some; the gain cap scaling the linear terms
+    of the tasks above it."""
     rng = np.random.default_rng(80)
     robot.update(random_q(robot, rng))
     tasks = every_task(robot)
@@ -339,9 +355,8 @@ def test_build_sums_the_factored_terms_as_the_dense_ones(robot, gain_cap, weight
     factored, dense = QP(robot.nv, gain_cap=gain_cap), QP(robot.nv, gain_cap=gain_cap)
     dense.build(robot, [Dense(t) for t in tasks], constraints, 0.01)
     scale = np.abs(dense.H).max()
-    for _ in range(2):  # the first build grows the stack while rows are being written, the second reuses it
+    for _ in range(2):  # a second build on the same QP starts afresh
         factored.build(robot, tasks, constraints, 0.01)
-        assert factored._m_rows > 16
         assert np.abs(factored.H - dense.H).max() <= 1e-12 * scale
         assert np.abs(factored.c - dense.c).max() <= 1e-12 * np.abs(dense.c).max()
         assert np.array_equal(factored.H, factored.H.T)
@@ -423,7 +438,7 @@ def test_rows_are_floored_at_what_the_box_and_an_equality_deliver():
 
 
 def test_the_floor_with_an_equality_is_the_lp_minimum():
-    """The dual formula of ``_floor_rows`` against scipy's LP on random boxes, rows and one equality."""
+    """The dual formula of ``solver_box_and_floors`` against scipy's LP on random boxes, rows and one equality."""
     from scipy.optimize import linprog
 
     rng = np.random.default_rng(21)
@@ -454,3 +469,239 @@ def test_an_exact_solve_goes_to_daqp_at_once(monkeypatch):
     monkeypatch.setattr(qp._backend, "solve", lambda *args: pytest.fail("the iterative solver was called"))
     result = qp.solve(exact=True)
     assert result.ok and result.status.startswith("daqp") and qp.fallbacks == 0
+
+
+# -- the compiled kernels, against their own Python (``.py_func``, bit for bit) and the NumPy code they replaced --
+
+
+def _same(a, b):
+    """Bit for bit, NaN where NaN (and -0.0 equal to 0.0)."""
+    np.testing.assert_array_equal(a, b)
+
+
+def _kernel_inputs(rng, k):
+    A = rng.standard_normal((k, NV)) * rng.uniform(0.1, 30.0)
+    return A, rng.standard_normal(k), rng.standard_normal(k) if rng.uniform() < 0.5 else None
+
+
+def test_add_least_squares_is_the_stacked_product_and_keeps_h_symmetric():
+    """H += AᵀA, c += Aᵀ(s·r − dt·rate) term by term, against the former one product over all stacked rows."""
+    rng = np.random.default_rng(30)
+    for _ in range(50):
+        terms = [(*_kernel_inputs(rng, int(rng.integers(1, 9))), float(rng.choice([1.0, rng.uniform(0.1, 1.0)])))
+                 for _ in range(int(rng.integers(1, 4)))]
+        dt = 0.01
+        H, c, H_py, c_py = np.zeros((NV, NV)), np.zeros(NV), np.zeros((NV, NV)), np.zeros(NV)
+        for A, r, rate, scale in terms:
+            add_least_squares(H, c, A, r, rate, scale, dt)
+            add_least_squares.py_func(H_py, c_py, A, r, rate, scale, dt)
+        _same(H, H_py)
+        _same(c, c_py)
+        assert np.array_equal(H, H.T)
+        rows = np.vstack([A for A, *_ in terms])  # the former assembly: one stack, one product each
+        residual = np.concatenate([scale * r - (0.0 if rate is None else dt * rate) for _, r, rate, scale in terms])
+        H_old, c_old = np.dot(rows.T, rows), np.dot(residual, rows)
+        assert np.abs(H - H_old).max() <= 1e-12 * np.abs(H_old).max()
+        assert np.abs(c - c_old).max() <= 1e-12 * max(1.0, np.abs(c_old).max())
+
+
+def test_add_diagonal_and_the_regulariser_are_the_former_numpy_sums():
+    rng = np.random.default_rng(31)
+    for _ in range(50):
+        H0 = rng.standard_normal((NV, NV))
+        H0 = H0 + H0.T
+        c0 = rng.standard_normal(NV)
+        d, linear = rng.uniform(0, 2, NV), rng.standard_normal(NV) if rng.uniform() < 0.7 else None
+        rate, scale, dt = rng.standard_normal(NV) if rng.uniform() < 0.5 else None, rng.uniform(0.1, 1.0), 0.01
+        H, c, H_py, c_py = H0.copy(), c0.copy(), H0.copy(), c0.copy()
+        add_diagonal(H, c, d, linear, rate, scale, dt)
+        add_diagonal.py_func(H_py, c_py, d, linear, rate, scale, dt)
+        H_old, c_old = H0.copy(), c0.copy()  # the former NumPy code
+        np.add(np.diagonal(H_old), d, out=H_old.reshape(-1)[:: NV + 1])
+        if linear is not None:
+            c_old += scale * linear
+        if rate is not None:
+            c_old -= dt * rate
+        for got in ((H, c), (H_py, c_py)):
+            _same(got[0], H_old)
+            _same(got[1], c_old)
+        metric = rng.uniform(1.0, 3e4, NV)
+        cap, eps, mu = 1e4, 1e-3, float(rng.choice([0.0, rng.uniform(0, 1e-2)]))
+        W, W_py, H, H_py = metric.copy(), metric.copy(), H0.copy(), H0.copy()
+        add_regulariser(H, W, cap, eps, mu)
+        add_regulariser.py_func(H_py, W_py, cap, eps, mu)
+        W_old, H_old = np.minimum(metric, cap), H0.copy()
+        H_old.reshape(-1)[:: NV + 1] += W_old * eps + mu
+        for got_H, got_W in ((H, W), (H_py, W_py)):
+            _same(got_W, W_old)
+            _same(got_H, H_old)
+
+
+def test_stack_rows_writes_the_rows_and_their_bounds():
+    rng = np.random.default_rng(32)
+    C, bu, bl = np.zeros((8, NV)), np.zeros(NV + 8), np.zeros(NV + 8)
+    C_py, bu_py, bl_py = C.copy(), bu.copy(), bl.copy()
+    ineq = Rows(rng.standard_normal((3, NV)), rng.standard_normal(3))
+    eq = Rows(rng.standard_normal((2, NV)), rng.standard_normal(2))
+    for kernel, (C_, bu_, bl_) in ((stack_rows, (C, bu, bl)), (stack_rows.py_func, (C_py, bu_py, bl_py))):
+        kernel(C_, bu_, bl_, 1, ineq.matrix, ineq.vector, False)
+        kernel(C_, bu_, bl_, 4, eq.matrix, eq.vector, True)
+        _same(C_[1:6], np.vstack([ineq.matrix, eq.matrix]))
+        _same(bu_[NV + 1:NV + 6], np.r_[ineq.vector, eq.vector])
+        _same(bl_[NV + 1:NV + 6], np.r_[np.full(3, -INF), eq.vector])
+        _same(C_[[0, 6, 7]], 0.0)  # the other rows untouched
+    with pytest.raises(ValueError, match="rows"):
+        stack_rows(C, bu, bl, 0, np.zeros((2, NV - 1)), np.zeros(2), False)
+
+
+def _floors_reference(G, h, A, b, lb, ub, hold):
+    """The former NumPy flooring (``QP._floor_rows`` before the kernel), on the solver's box lb, ub: h floored in
+    place; returns the number of raised rows."""
+    reach = np.minimum(G * lb, G * ub).sum(axis=1)
+    for a, beta in zip(A, b, strict=True):
+        moves = a != 0.0
+        lowest, highest = np.minimum(a * lb, a * ub).sum(), np.maximum(a * lb, a * ub).sum()
+        if not moves.any() or not lowest <= beta <= highest:
+            continue
+        lam = -G[:, moves] / a[moves]
+        coef = G[:, None, :] + lam[:, :, None] * a
+        dual = np.minimum(coef * lb, coef * ub).sum(axis=2) - lam * beta
+        np.maximum(reach, dual.max(axis=1), out=reach)
+    if hold:
+        np.maximum(reach, 0.0, out=reach)
+    else:
+        width = np.where((lb > -INF) & (ub < INF), ub - lb, 0.0)
+        reach += FLOOR_SHARE * np.abs(G).dot(width)
+    reach += FLOOR_ROOM
+    floored = int(np.count_nonzero(reach > h))
+    if floored:
+        np.maximum(h, reach, out=h)
+    return floored
+
+
+def _random_floor_problem(rng, m_in, m_eq):
+    lb, ub = -rng.uniform(0.0, 0.05, NV), rng.uniform(0.0, 0.05, NV)
+    lb[rng.uniform(size=NV) < 0.05], ub[rng.uniform(size=NV) < 0.05] = -np.inf, np.inf
+    G = rng.standard_normal((m_in, NV)) * (rng.uniform(size=(m_in, NV)) < 0.4)
+    h = rng.uniform(-0.4, 0.05, m_in)
+    A = np.zeros((m_eq, NV))
+    for row in A:  # sparse equalities, as the base's lateral row
+        cols = rng.choice(NV, int(rng.integers(1, 4)), replace=False)
+        row[cols] = rng.standard_normal(cols.size)
+    b = rng.uniform(-0.01, 0.01, m_eq) * (rng.uniform(size=m_eq) < 0.7)
+    return lb, ub, G, h, A, b
+
+
+@pytest.mark.parametrize("hold", [False, True])
+@np.errstate(invalid="ignore", over="ignore")  # inf − inf in the trials with non-finite data, as intended
+def test_solver_box_and_floors_is_the_former_flooring(hold):
+    """Random boxes (some sides unbounded), rows and 0-2 equalities, some entries NaN: the solver's box and the
+    floored h as the former NumPy code gave them (within 1e-12: the sums run in another order), the same rows
+    raised, NaN in the same places; the compiled and the Python kernel bit for bit."""
+    rng = np.random.default_rng(33 + hold)
+    raised = by_equalities = 0  # rows raised, and raised higher for an equality
+    for trial in range(300):
+        m_in, m_eq = int(rng.integers(0, 12)), int(rng.integers(0, 3))
+        lb, ub, G, h, A, b = _random_floor_problem(rng, m_in, m_eq)
+        if trial % 10 == 9:  # non-finite data: the floors must not hide it from the finite check
+            target = [lb, ub, G, h, A, b][int(rng.integers(0, 6))]
+            if target.size:
+                target.flat[int(rng.integers(0, target.size))] = rng.choice([np.nan, np.inf, -np.inf])
+        m = m_in + m_eq
+        C = np.zeros((m + 2, NV))
+        C[:m_in], C[m_in:m] = G, A
+        bu, bl = np.zeros(NV + m + 2), np.zeros(NV + m + 2)
+        bu[NV:NV + m] = np.r_[h, b]
+        results = []
+        for kernel in (solver_box_and_floors, solver_box_and_floors.py_func):
+            lb_, ub_, C_, bu_, bl_ = lb.copy(), ub.copy(), C.copy(), bu.copy(), bl.copy()
+            n = kernel(lb_, ub_, C_, bu_, bl_, m_in, m_eq, hold, np.empty(m + 2))
+            results.append((n, lb_, ub_, bu_, bl_))
+        (n, lb_, ub_, bu_, bl_), python = results
+        assert n == python[0]
+        for got, want in zip((lb_, ub_, bu_, bl_), python[1:], strict=True):
+            _same(got, want)
+        lb_old, ub_old = (np.minimum(lb, 0.0), np.maximum(ub, 0.0)) if hold else (lb, ub)
+        _same(lb_, lb_old)
+        _same(ub_, ub_old)
+        box_lb, box_ub = np.maximum(lb_old, -INF), np.minimum(ub_old, INF)
+        _same(bl_[:NV], box_lb)
+        _same(bu_[:NV], box_ub)
+        h_old, h_box = h.copy(), h.copy()
+        assert n == _floors_reference(G, h_old, A, b, box_lb, box_ub, hold)
+        np.testing.assert_allclose(bu_[NV:NV + m_in], h_old, rtol=1e-12, atol=1e-15)
+        _same(bu_[NV + m_in:NV + m], b)
+        raised += n
+        _floors_reference(G, h_box, A[:0], b[:0], box_lb, box_ub, hold)
+        by_equalities += int(np.count_nonzero(h_box < h_old))
+    assert raised > 400 and (hold or by_equalities > 50), (raised, by_equalities)  # hold: 0 dominates
+
+
+@np.errstate(invalid="ignore", over="ignore")  # inf − inf in the trials with non-finite data, as intended
+def test_finite_data_clip_and_row_violation_are_the_former_checks():
+    """The data check (the finiteness of one sum), the clip of a solution into the box and the rows' largest
+    violation, with NaN and inf placed at random, against the former NumPy code."""
+    rng = np.random.default_rng(35)
+    for trial in range(300):
+        m_in, m_eq = int(rng.integers(0, 6)), int(rng.integers(0, 3))
+        H, c, C, bu, bl, _ = random_problem(rng, m_in=m_in, m_eq=m_eq)
+        x = rng.uniform(-0.03, 0.03, NV)
+        if trial % 3 == 0:
+            target = [H, c, C, bu, bl, x][int(rng.integers(0, 6))]
+            if target.size:
+                target.flat[int(rng.integers(0, target.size))] = rng.choice([np.nan, np.inf, -np.inf])
+        old = math.isfinite(H.sum() + c.sum() + C.sum() + bu.sum() + bl.sum())
+        assert finite_data(H, c, C, bu, bl) == finite_data.py_func(H, c, C, bu, bl) == old
+        lb, ub = bl[:NV], bu[:NV]
+        x_old, x_py = x.copy(), x.copy()
+        finite = clip_to_box(x, lb, ub)
+        assert finite == clip_to_box.py_func(x_py, lb, ub) == math.isfinite(np.dot(np.ones(NV), x_old))
+        if finite:
+            np.minimum(np.maximum(x_old, lb, out=x_old), ub, out=x_old)
+        _same(x, x_old)
+        _same(x_py, x_old)
+        m = m_in + m_eq
+        u = bu[NV:]
+        excess = np.r_[C @ x - u, u[m_in:] - (C @ x)[m_in:]]  # the former: both signs of the equalities
+        old_violation = max(0.0, float(np.maximum.reduce(excess))) if m else 0.0
+        violation = row_violation(C, u, m_eq, x)
+        assert violation == row_violation.py_func(C, u, m_eq, x)
+        assert violation == pytest.approx(old_violation, rel=1e-12, abs=1e-15) or (
+            np.isinf(violation) and violation == old_violation)
+
+
+def test_a_term_or_row_of_the_wrong_shape_raises():
+    """The kernels check their shapes (no bounds checks in compiled code): a malformed term, row or box raises
+    ValueError, as the NumPy assembly did."""
+    qp = QP(3)
+    bad_terms = [Objective.least_squares(np.ones((2, 4)), np.ones(2)),
+                 Objective.least_squares(np.ones((2, 3)), np.ones(3)),
+                 Objective.least_squares(np.ones((2, 3)), np.ones(2), rate=np.ones(1)),
+                 Objective.diagonal(np.ones(2)), Objective.diagonal(np.ones(3), np.ones(4))]
+    for term in bad_terms:
+        task = Target(np.zeros(3))
+        task.compute_qp_objective = lambda robot, term=term: term
+        with pytest.raises(ValueError):
+            qp.build(None, [task], [], 0.01)
+    for con in (RowsOnly(), Box(np.zeros(2), np.ones(2))):
+        if isinstance(con, RowsOnly):
+            con.ineq = Rows(np.ones((1, 2)), np.ones(1))
+        with pytest.raises(ValueError):
+            qp.build(None, [Target(np.zeros(3))], [con], 0.01)
+
+
+@np.errstate(invalid="ignore")  # comparisons with NaN, as intended
+def test_intersect_box_is_the_former_maximum_and_minimum():
+    rng = np.random.default_rng(36)
+    for _ in range(200):
+        lb, ub = rng.uniform(-1, 0.2, 5), rng.uniform(-0.2, 1, 5)
+        lower, upper = rng.uniform(-1, 0.2, 5), rng.uniform(-0.2, 1, 5)
+        for a in (lb, ub, lower, upper):
+            if rng.uniform() < 0.2:
+                a[int(rng.integers(0, 5))] = rng.choice([np.nan, np.inf, -np.inf])
+        lo, hi = np.maximum(lb, lower), np.minimum(ub, upper)
+        for kernel in (intersect_box, intersect_box.py_func):
+            lb_, ub_ = lb.copy(), ub.copy()
+            assert kernel(lb_, ub_, lower, upper) == bool(np.count_nonzero(lo > hi))
+            _same(lb_, lo)
+            _same(ub_, hi)

@@ -9,8 +9,25 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from wbc.constraints.constraint import Bounds
+
+
+@njit(cache=True)
+def intersect_box(lb: np.ndarray, ub: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+    """Intersect the box [lb, ub] (nv,) in place with [lower, upper] (nv,): lb = max(lb, lower), ub = min(ub,
+    upper), NaN-propagating as ``np.maximum``/``np.minimum``. Returns whether the result is empty along any axis
+    (some lb > ub)."""
+    if lower.shape != lb.shape or upper.shape != ub.shape:
+        raise ValueError("a box's lower and upper must have the merged box's shape (nv,)")
+    empty = False
+    for i in range(lb.size):
+        lb[i] = np.maximum(lb[i], lower[i])
+        ub[i] = np.minimum(ub[i], upper[i])
+        if lb[i] > ub[i]:
+            empty = True
+    return empty
 
 
 def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.ndarray] | None = None
@@ -19,24 +36,16 @@ def merge_bounds(bounds: Sequence[Bounds], nv: int, out: tuple[np.ndarray, np.nd
     intersection so far (lower priority numbers win), so the result (lb, ub), each (nv,), is never empty.
     ``out``: arrays (lb, ub) to write the result into (returned), else new ones."""
     lb, ub = out if out is not None else (np.empty(nv), np.empty(nv))
-    if not bounds:
-        lb.fill(-np.inf)
-        ub.fill(np.inf)
-        return lb, ub
-    if len(bounds) == 1:
-        lb[:], ub[:] = bounds[0].lower, bounds[0].upper
-        return lb, ub
-    # Intersected in place, the first two boxes straight into (lb, ub), in the given order: max and min are
-    # exact, so the order of boxes that all intersect is immaterial. lb only rises and ub only falls, so a box
-    # disjoint from the intersection before it (rare: a start outside the limits) leaves lb > ub at the end,
-    # whatever the order: one check for all boxes, then the general path redoes the merge by priority.
-    first, second = bounds[0], bounds[1]
-    np.maximum(first.lower, second.lower, out=lb)
-    np.minimum(first.upper, second.upper, out=ub)
-    for b in bounds[2:]:
-        np.maximum(lb, b.lower, out=lb)
-        np.minimum(ub, b.upper, out=ub)
-    if np.count_nonzero(np.greater(lb, ub)):  # ndarray.any costs 3x more on (nv,) arrays
+    lb.fill(-np.inf)
+    ub.fill(np.inf)
+    # Intersected in the given order: max and min are exact, so the order of boxes that all intersect is
+    # immaterial. lb only rises and ub only falls, so a box disjoint from the intersection before it (rare: a
+    # start outside the limits) leaves the last intersection empty, whatever the order; then the general path
+    # redoes the merge by priority.
+    empty = False
+    for b in bounds:
+        empty = intersect_box(lb, ub, b.lower, b.upper)
+    if empty:
         return _merge_disjoint(sorted(bounds, key=_priority), lb, ub)
     return lb, ub
 

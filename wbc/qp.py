@@ -10,7 +10,11 @@ constraints: Chan–Dubey joint-limit weights times obstacle weights, method.md 
 well conditioned. Bounds are the solver's simple bounds, never rows (pitfalls.md: half of daqp's time).
 
 The solver (``wbc.solvers``: daqp, OSQP or ProxQP) sees the assembled data; the box is the constraints' boxes
-merged by priority (``wbc.bounds``).
+merged by priority (``wbc.bounds``). The assembly and the checks are a few compiled kernels (numba) around the
+solver call: each task's term is added into H and c by its form (``add_least_squares``, ``add_diagonal``), the
+regulariser by ``add_regulariser``; the rows are copied into the solver's stacked arrays (``stack_rows``), where
+``solver_box_and_floors`` writes the merged box and floors the rows' bounds; ``solve`` checks the data
+(``finite_data``) before the solver and the solution (``clip_to_box``, ``row_violation``) after it.
 A failed OSQP or ProxQP solve is retried with daqp on the same data (``QP.solve``): measured on the fuzz
 tool's episodes, OSQP ran into its time limit on ~20 % of solves and ProxQP called ~9 % of feasible problems
 infeasible (its padded rows; ~3 % even when the preconditioner is updated), which alone would make the
@@ -39,13 +43,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from wbc.bounds import merge_bounds
 from wbc.constraints.constraint import Bounds, Constraint, Rows
 from wbc.errors import ConfigError
 from wbc.robot import RobotModel
 from wbc.solvers import INF, TIME_LIMIT, Solver, make_solver
-from wbc.tasks.task import Objective, Task
+from wbc.tasks.task import Task
 
 RELAX_LEVELS = ("acceleration", "hold")  # ``QP.build``'s fallbacks, in the order the controller tries them
 # A floored row keeps this much room (units of Δq) beyond the box's vertex: a feasible set of zero width is exact
@@ -57,8 +62,198 @@ FLOOR_ROOM = 1e-7
 # nears the torso) made the QP infeasible. With 10 % of room the relaxed ticks of the fuzz tool's seeds 300-339
 # fell from 1.15 % to 0.05 %; the stop distance is held on the command either way (the stop check).
 FLOOR_SHARE = 0.1
-# ±INF as 0-d arrays: a ufunc converts a Python float operand on every call (~0.2 us at this size)
-_INF, _NEG_INF = np.array(INF), np.array(-INF)
+
+
+# -- the compiled kernels of the assembly and the checks (each also runs as plain Python: ``kernel.py_func``) --
+
+
+@njit(cache=True)
+def add_least_squares(H: np.ndarray, c: np.ndarray, A: np.ndarray, r: np.ndarray, rate: np.ndarray | None,
+                      scale: float, dt: float) -> None:
+    """Add a least-squares term (``Objective.least_squares``) to H (nv, nv) and c (nv,) in place: H += AᵀA and
+    c += Aᵀ(scale·r − dt·rate), with rows A (k, nv), residual r (k,), feed-forward rate (k,) or None. ``scale``
+    is the gain cap's factor of the gain part (1 when uncapped), never of the feed-forward. Each entry of AᵀA
+    goes to both triangles of H, so a symmetric H stays exactly symmetric."""
+    k, nv = A.shape
+    if H.shape != (nv, nv) or c.size != nv or r.size != k or (rate is not None and rate.size != k):
+        raise ValueError("least-squares term: expected rows A (k, nv), residual r (k,) and rate (k,)")
+    for i in range(k):
+        residual = scale * r[i]
+        if rate is not None:
+            residual -= dt * rate[i]
+        for j in range(nv):
+            c[j] += residual * A[i, j]
+    for p in range(nv):
+        for q in range(p, nv):
+            product = 0.0
+            for i in range(k):
+                product += A[i, p] * A[i, q]
+            H[p, q] += product
+            if q != p:
+                H[q, p] += product
+
+
+@njit(cache=True)
+def add_diagonal(H: np.ndarray, c: np.ndarray, d: np.ndarray, linear: np.ndarray | None,
+                 rate: np.ndarray | None, scale: float, dt: float) -> None:
+    """Add a diagonal term (``Objective.diagonal``) to H (nv, nv) and c (nv,) in place: H += diag(d) and
+    c += scale·linear − dt·rate, with d (nv,), linear (nv,) or None (c = 0), rate (nv,) or None."""
+    nv = d.size
+    if H.shape != (nv, nv) or c.size != nv or (linear is not None and linear.size != nv) or (
+            rate is not None and rate.size != nv):
+        raise ValueError("diagonal term: expected d, c and rate of shape (nv,)")
+    for j in range(nv):
+        H[j, j] += d[j]
+        if linear is not None:
+            c[j] += scale * linear[j]
+        if rate is not None:
+            c[j] -= dt * rate[j]
+
+
+@njit(cache=True)
+def add_regulariser(H: np.ndarray, metric: np.ndarray, metric_cap: float, regularization: float, mu: float
+                    ) -> None:
+    """Cap the metric W (nv,) at ``metric_cap`` in place and add ε·W + μ to the diagonal of H (nv, nv): the
+    regulariser ε‖Δq‖²_W and the terms' summed LM damping μ."""
+    for j in range(metric.size):
+        metric[j] = np.minimum(metric[j], metric_cap)
+        H[j, j] += regularization * metric[j] + mu
+
+
+@njit(cache=True)
+def stack_rows(C: np.ndarray, bu: np.ndarray, bl: np.ndarray, start: int, matrix: np.ndarray, vector: np.ndarray,
+               equality: bool) -> None:
+    """Copy rows M Δq ≤ v (or = v, ``equality``), M (n, nv) and v (n,), into rows start:start + n of C
+    (capacity, nv) and their bounds into the stacked bound vectors bu = [ub; u] and bl = [lb; l], each
+    (nv + capacity,) (``Solver``): u = v, and l = v for an equality, −INF for an inequality."""
+    n, nv = matrix.shape
+    if nv != C.shape[1] or vector.size != n:
+        raise ValueError("rows: expected a matrix (n, nv) and a vector (n,)")
+    for i in range(n):
+        for j in range(nv):
+            C[start + i, j] = matrix[i, j]
+        bu[nv + start + i] = vector[i]
+        bl[nv + start + i] = vector[i] if equality else -INF
+
+
+@njit(cache=True)
+def solver_box_and_floors(lb: np.ndarray, ub: np.ndarray, C: np.ndarray, bu: np.ndarray, bl: np.ndarray,
+                          m_in: int, m_eq: int, hold: bool, reach: np.ndarray) -> int:
+    """Write the merged box into the solver's bounds and floor the inequality rows' bounds (``QP.build``);
+    returns the number of rows raised.
+
+    lb, ub (nv,): the merged box, with ``hold`` first opened to 0 in place (lb ≤ 0 ≤ ub). C (capacity, nv): the
+    rows, m_in inequalities G then m_eq equalities; bu, bl (nv + capacity,): the stacked bounds (``Solver``),
+    whose first nv entries get the box with ±inf clipped to ±INF. reach (≥ m_in,): scratch.
+
+    Each bound h_i = bu[nv + i] of an inequality row G_i is raised to the most the box can do along the row:
+    min over the box of G_i Δq, Σ_j min(G_ij lb_j, G_ij ub_j), or more where an equality a Δq = β that the box
+    can meet confines it: the LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a
+    concave piecewise-linear function whose maximum lies at a breakpoint λ = −G_ij/a_j (or λ = 0, the box
+    alone). To that is added ``FLOOR_SHARE`` of the row's range over the bounded joints, or with ``hold``
+    nothing but a floor at 0; then ``FLOOR_ROOM``. When any row is raised, every h_i becomes max(h_i, reach_i),
+    NaN-propagating as ``np.maximum``."""
+    nv = lb.size
+    for j in range(nv):
+        if hold:
+            lb[j] = np.minimum(lb[j], 0.0)
+            ub[j] = np.maximum(ub[j], 0.0)
+        bl[j] = np.maximum(lb[j], -INF)
+        bu[j] = np.minimum(ub[j], INF)
+    if m_in == 0:
+        return 0
+    for i in range(m_in):
+        total = 0.0
+        for j in range(nv):
+            total += np.minimum(C[i, j] * bl[j], C[i, j] * bu[j])
+        reach[i] = total
+    for e in range(m_in, m_in + m_eq):  # each equality alone: a bound the joint LP meets
+        beta = bu[nv + e]
+        lowest, highest, moves = 0.0, 0.0, False
+        for j in range(nv):
+            lowest += np.minimum(C[e, j] * bl[j], C[e, j] * bu[j])
+            highest += np.maximum(C[e, j] * bl[j], C[e, j] * bu[j])
+            moves = moves or C[e, j] != 0.0
+        if not moves or not (lowest <= beta and beta <= highest):  # unmet by the box: the dual is unbounded
+            continue
+        for i in range(m_in):
+            best = -np.inf  # the dual's maximum over the breakpoints
+            for k in range(nv):
+                if C[e, k] == 0.0:
+                    continue
+                lam = -C[i, k] / C[e, k]
+                dual = 0.0
+                for j in range(nv):
+                    coef = C[i, j] + lam * C[e, j]
+                    dual += np.minimum(coef * bl[j], coef * bu[j])
+                best = np.maximum(best, dual - lam * beta)
+            reach[i] = np.maximum(reach[i], best)
+    raised = 0
+    for i in range(m_in):
+        if hold:
+            reach[i] = np.maximum(reach[i], 0.0)
+        else:  # room for the other rows: a row never asks more than (1 − FLOOR_SHARE) of the box's reach
+            spread = 0.0
+            for j in range(nv):
+                width = bu[j] - bl[j] if bl[j] > -INF and bu[j] < INF else 0.0  # an unbounded side: no range
+                spread += abs(C[i, j]) * width
+            reach[i] += FLOOR_SHARE * spread
+        reach[i] += FLOOR_ROOM
+        if reach[i] > bu[nv + i]:
+            raised += 1
+    if raised:
+        for i in range(m_in):
+            bu[nv + i] = np.maximum(bu[nv + i], reach[i])
+    return raised
+
+
+@njit(cache=True)
+def finite_data(H: np.ndarray, c: np.ndarray, C: np.ndarray, bu: np.ndarray, bl: np.ndarray) -> bool:
+    """Whether the QP data are all finite: H (nv, nv), c (nv,), C (m, nv), bu, bl (nv + m,). Their sum is
+    finite iff every entry is, barring overflow, which is as unusable."""
+    total = 0.0
+    for i in range(H.shape[0]):
+        for j in range(H.shape[1]):
+            total += H[i, j]
+    for i in range(C.shape[0]):
+        for j in range(C.shape[1]):
+            total += C[i, j]
+    for a in (c, bu, bl):
+        for i in range(a.size):
+            total += a[i]
+    return math.isfinite(total)
+
+
+@njit(cache=True)
+def clip_to_box(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
+    """Clip a solution x (nv,) into the box [lb, ub] (nv,) in place, unless it has a non-finite entry (its sum is
+    finite iff every entry is: x is a step, far from overflowing); returns whether it was finite (else x is left
+    as it was)."""
+    total = 0.0
+    for i in range(x.size):
+        total += x[i]
+    if not math.isfinite(total):
+        return False
+    for i in range(x.size):
+        x[i] = np.minimum(np.maximum(x[i], lb[i]), ub[i])
+    return True
+
+
+@njit(cache=True)
+def row_violation(C: np.ndarray, u: np.ndarray, m_eq: int, x: np.ndarray) -> float:
+    """Largest violation (≥ 0) by x (nv,) of the rows C (m, nv) against u (m,): C_i x ≤ u_i, and C_i x = u_i
+    for the last m_eq rows (both signs of the error). A NaN excess makes it 0, as ``max(0.0, nan)`` does."""
+    m, nv = C.shape
+    worst = -np.inf
+    for i in range(m):
+        product = 0.0
+        for j in range(nv):
+            product += C[i, j] * x[j]
+        excess = product - u[i]
+        if i >= m - m_eq:
+            excess = np.maximum(excess, -excess)
+        worst = np.maximum(worst, excess)
+    return worst if worst > 0.0 else 0.0
 
 
 @dataclass
@@ -71,11 +266,6 @@ class QPResult:
     status: str
     violation: float
     solve_time: float
-
-
-def _diagonal_view(H: np.ndarray) -> np.ndarray:
-    """A writable view of the diagonal of the C-contiguous square H (``np.diagonal`` is read-only)."""
-    return H.reshape(-1)[:: H.shape[0] + 1]
 
 
 @functools.cache
@@ -100,6 +290,10 @@ class QP:
         gain_cap: the largest effective task gain (fraction of a task's error closed per tick); a task with a
             higher ``gain`` has the gain part of its linear term scaled down to it (not its feed-forward),
             unless the task sets ``rate_limited`` False (see ``ControllerConfig.max_task_rate``). None: no cap.
+
+    The last build: H (nv, nv), c (nv,), the metric W (nv,), the merged box lb, ub (nv,) and the rows [G; A]
+    with their bounds in the stacked arrays the solvers read (``Solver``): C (capacity, nv), bu = [ub; h; b]
+    and bl = [lb; −INF; b] (nv + capacity,), of which the first m_in + m_eq rows are the build's.
     """
 
     def __init__(self, nv: int, solver: str = "daqp", regularization: float = 1e-3, metric_cap: float = 1e4,
@@ -115,82 +309,33 @@ class QP:
         self._backend = make_solver(solver, nv, time_limit)
         self._exact = None if solver == "daqp" else make_solver("daqp", nv)  # ``solve``'s fallback
         self.fallbacks = 0
-        self.regularization, self.metric_cap, self.tolerance = regularization, metric_cap, tolerance
+        self.regularization, self.metric_cap, self.tolerance = float(regularization), float(metric_cap), tolerance
         if gain_cap is not None and not (np.isfinite(gain_cap) and 0 < gain_cap):
             raise ConfigError(f"gain_cap = {gain_cap!r}: expected a positive number or None")
         self.gain_cap = gain_cap
         self.H = np.zeros((nv, nv))
         self.c = np.zeros(nv)
         self.metric = np.ones(nv)
-        self._unit_metric = True  # metric holds ones: an unweighted build need not refill it
         self.lb, self.ub = np.full(nv, -np.inf), np.full(nv, np.inf)
         self.m_in = self.m_eq = 0
         self._allocate_rows(16)
-        self._ub_solver.fill(INF)
-        self._lb_solver.fill(-INF)
         self.floored = 0  # rows of the last build whose bound was raised to what the box can deliver
         self._ineq: list[Rows] = []
-        self._H_diag = _diagonal_view(self.H)
-        self._scratch = np.empty(nv)
-        self._ones = np.ones(nv)
-        self._rows, self._residual = np.empty((0, nv)), np.empty(0)  # the stacked least-squares terms
-        self._m_rows = -1  # the row count of the views ``_A``, ``_At``, ``_r`` of them
-
-    # ε and the metric cap, kept as 0-d arrays too for build's ufuncs
-    @property
-    def regularization(self) -> float:
-        return float(self._regularization)
-
-    @regularization.setter
-    def regularization(self, value: float) -> None:
-        self._regularization = np.array(float(value))
-
-    @property
-    def metric_cap(self) -> float:
-        return float(self._metric_cap)
-
-    @metric_cap.setter
-    def metric_cap(self, value: float) -> None:
-        self._metric_cap = np.array(float(value))
 
     def _allocate_rows(self, rows: int) -> None:
-        """Room for ``rows`` constraint rows, zeroed: C and the stacked bound vectors of the backends, [ub; u]
-        and [lb; l] (``Solver``), whose views are the solver box (``_ub_solver``, ``_lb_solver``) and the rows'
-        bounds (``_up``, ``_lo``), so both are written where the solver reads them."""
+        """Room for ``rows`` constraint rows: C, the stacked bounds bu, bl and the floors' scratch."""
         nv = self.nv
         self._C, self._bu, self._bl = np.zeros((rows, nv)), np.zeros(nv + rows), np.zeros(nv + rows)
-        self._ub_solver, self._lb_solver = self._bu[:nv], self._bl[:nv]
-        self._up, self._lo = self._bu[nv:], self._bl[nv:]
-        self._lo_unbounded = 0  # lo[:_lo_unbounded] = -INF: the rows' lower bounds that need no rewrite
-        self._set_row_count(self.m_in, self.m_eq)
+        self._reach = np.zeros(rows)
 
-    def _set_row_count(self, m_in: int, m_eq: int) -> None:
-        """The row counts of the last build and the views the solves read (each slice costs a NumPy call,
-        so they are made only when a count changes)."""
-        m, k = m_in + m_eq, self.nv + m_in + m_eq
-        self.m_in, self.m_eq = m_in, m_eq
-        self._C_m, self._bu_k, self._bl_k, self._up_m = self._C[:m], self._bu[:k], self._bl[:k], self._up[:m]
-        # the rows' excess over their bounds at a solution, then the equalities' excess negated (``_row_violation``)
-        self._excess = np.empty(m + m_eq)
-        self._excess_m = self._excess[:m]
-        self._excess_eq, self._excess_eq_neg = self._excess[m_in:m], self._excess[m:]
-
-    def _grow_rows(self, rows: int) -> None:
-        """Room for at least ``rows`` stacked least-squares rows, keeping those already written."""
-        rows = max(rows, 2 * len(self._residual), 16)
-        A, r = np.empty((rows, self.nv)), np.empty(rows)
-        A[: len(self._residual)] = self._rows
-        r[: len(self._residual)] = self._residual
-        self._rows, self._residual, self._m_rows = A, r, -1
-
-    # Views of the stacked rows [G; A] of the last build.
+    # Views of the rows [G; A] of the last build and of their bounds.
     @property
     def G(self) -> np.ndarray:
         return self._C[: self.m_in]
 
     @property
     def h(self) -> np.ndarray:
-        return self._up[: self.m_in]
+        return self._bu[self.nv: self.nv + self.m_in]
 
     @property
     def A(self) -> np.ndarray:
@@ -198,7 +343,7 @@ class QP:
 
     @property
     def b(self) -> np.ndarray:
-        return self._up[self.m_in: self.m_in + self.m_eq]
+        return self._bu[self.nv + self.m_in: self.nv + self.m_in + self.m_eq]
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -215,11 +360,11 @@ class QP:
               relax: str | None = None) -> None:
         """Assemble H, c, W, bounds and rows at the robot's current configuration (after ``robot.update``).
 
-        The tasks' least-squares terms (``Objective.least_squares``) are stacked into rows A (m, nv) and a
-        residual r − dt·rate (m,), so H = AᵀA + Σ other terms' H + diag(ε·W + Σμ) and c = Aᵀ(r − dt·rate) +
-        Σ other terms' (c − dt·rate). The gain cap scales a capped task's r (or c) only, never its feed-forward
-        rate (method.md 10).
-        Each inequality bound is floored at what the merged box can deliver along its row (``_floor_rows``).
+        H = Σ terms' H + diag(ε·W + Σμ) and c = Σ terms' linear parts, each term added by its form
+        (``Objective``): a least-squares one as Aᵀ A and Aᵀ(r − dt·rate), a diagonal one as d and c − dt·rate. The
+        gain cap scales a capped task's r (or c) only, never its feed-forward rate (method.md 10).
+        Each inequality bound is floored at what the merged box can deliver along its row
+        (``solver_box_and_floors``).
 
         ``relax`` (``RELAX_LEVELS``, the fallbacks when the full problem is infeasible): 'acceleration' drops
         the relaxable bounds (the acceleration box); 'hold' drops them too and lets every inequality row and
@@ -227,59 +372,28 @@ class QP:
         """
         if relax is not None and relax not in RELAX_LEVELS:
             raise ConfigError(f"relax = {relax!r}: expected None or one of {list(RELAX_LEVELS)}")
-        H, c, diag = self.H, self.c, self._H_diag
-        cap = self.gain_cap
-        rows, residual = self._rows, self._residual
-        m = 0  # rows stacked from the least-squares terms
-        mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
-        others: list[tuple[Objective, float | None]] = []  # the other terms, added after the product
+        H, c, cap = self.H, self.c, self.gain_cap
         # (term, scale of its linear part): the tasks' terms, then the constraints' recovery terms
         terms = [(task.compute_qp_objective(robot),
-                  cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else None)
+                  cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else 1.0)
                  for task in tasks]
         for con in constraints:
             if _hooks(type(con))[4]:
                 recovery = con.compute_qp_objective(robot, dt)
                 if recovery is not None:
-                    terms.append((recovery, None))
+                    terms.append((recovery, 1.0))
+        H.fill(0.0)
+        c.fill(0.0)
+        mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
         for term, scale in terms:
             mu += term.mu
-            if term.A is None:
-                others.append((term, scale))
-                continue
-            end = m + len(term.r)
-            if end > len(residual):
-                self._grow_rows(end)
-                rows, residual = self._rows, self._residual
-            rows[m:end] = term.A
-            if scale is None:
-                residual[m:end] = term.r
-            else:  # c = Aᵀr is linear in the gain: the term of gain = cap
-                np.multiply(term.r, scale, out=residual[m:end])
-            if term.rate is not None:  # the feed-forward, never scaled by the cap: r − dt·rate
-                residual[m:end] -= dt * term.rate
-            m = end
-        if m:  # H = ΣAᵀA and c = ΣAᵀr of the least-squares terms, one product each
-            if m != self._m_rows:  # views made once: each slice costs a NumPy call per tick
-                A = self._rows[:m]
-                self._A, self._At, self._r, self._m_rows = A, A.T, self._residual[:m], m
-            np.dot(self._At, self._A, out=H)  # A.T of A itself: numpy's syrk, so H is exactly symmetric
-            np.dot(self._r, self._A, out=c)
-        else:
-            H.fill(0.0)
-            c.fill(0.0)
-        for term, scale in others:
-            if term.d is not None:
-                np.add(diag, term.d, out=diag)
-            else:
-                np.add(H, term.H, out=H)
-            if term.has_c:
-                if scale is None:
-                    np.add(c, term.c, out=c)
-                else:
-                    c += scale * term.c
-            if term.rate is not None:  # c − dt·rate, as the least-squares residual
-                c -= dt * term.rate
+            if term.A is not None:
+                add_least_squares(H, c, term.A, term.r, term.rate, scale, dt)
+            elif term.d is not None:
+                add_diagonal(H, c, term.d, term.c if term.has_c else None, term.rate, scale, dt)
+            else:  # the dense form (a user-written task)
+                H += term.H
+                c += scale * term.c
         weights: list[np.ndarray] = []  # the constraints' metrics, W their product
         bounds: list[Bounds] = []
         ineq: list[Rows] = []
@@ -302,100 +416,29 @@ class QP:
                 rows = con.compute_qp_equalities(robot, dt)
                 if rows is not None and rows.vector.size:
                     eq.append(rows)
-        metric = self.metric
-        if weights:  # the first product (or the cap of a single metric) writes the metric: no copy
-            self._unit_metric = False
-            if len(weights) == 1:
-                np.minimum(weights[0], self._metric_cap, out=metric)
-            else:
-                np.multiply(weights[0], weights[1], out=metric)
-                for w in weights[2:]:
-                    np.multiply(metric, w, out=metric)
-                np.minimum(metric, self._metric_cap, out=metric)
-            np.multiply(metric, self._regularization, out=self._scratch)
-            if mu:
-                np.add(self._scratch, mu, out=self._scratch)
-            np.add(diag, self._scratch, out=diag)
-        else:  # all ones: the regulariser is ε on the diagonal
-            if not self._unit_metric:
-                metric.fill(1.0)
-                self._unit_metric = True
-            np.add(diag, self._regularization if not mu else self.regularization + mu, out=diag)
-        self._stack(ineq, eq)  # first: it may reallocate the bound vectors
-        lb, ub = merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
-        if relax == "hold":
-            np.minimum(lb, 0.0, out=lb)
-            np.maximum(ub, 0.0, out=ub)
-        np.maximum(lb, _NEG_INF, out=self._lb_solver)  # what the solvers read as unbounded
-        np.minimum(ub, _INF, out=self._ub_solver)
-        self._floor_rows(hold=relax == "hold")
-
-    def _floor_rows(self, hold: bool) -> None:
-        """Raise each inequality bound h_i to min of G_i Δq over the box and each equality row, the most the
-        box can do along the row (a row asking more is infeasible alone; the hardest braking the box allows is
-        the best step there), plus ``FLOOR_SHARE`` of the row's range over the box; with ``hold`` to at least 0
-        instead; plus ``FLOOR_ROOM``. Counts the raised rows in ``floored``.
-
-        Over the box alone the minimum is Σ_j min(G_ij lb_j, G_ij ub_j). With an equality a·Δq = β it is the
-        LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a concave piecewise-linear
-        function whose maximum lies at a breakpoint λ = −G_ij/a_j (or λ = 0, the box alone): the base's lateral
-        row confines its x and y to the heading, which the box alone does not see (measured: ~40 % of the
-        infeasible QPs left, an approach row of the base column floored at a sideways step)."""
-        m_in = self.m_in
-        if not m_in:
-            self.floored = 0
-            return
-        G, h = self._C[:m_in], self._up[:m_in]
-        lb, ub = self._lb_solver, self._ub_solver
-        reach = np.minimum(G * lb, G * ub).sum(axis=1)
-        for a, beta in zip(self.A, self.b, strict=True):  # each equality alone: a bound the joint LP meets
-            moves = a != 0.0
-            lowest, highest = np.minimum(a * lb, a * ub).sum(), np.maximum(a * lb, a * ub).sum()
-            if not moves.any() or not lowest <= beta <= highest:  # unmet by the box: the dual is unbounded
-                continue
-            lam = -G[:, moves] / a[moves]  # (m_in, k) breakpoints
-            coef = G[:, None, :] + lam[:, :, None] * a  # (m_in, k, nv)
-            dual = np.minimum(coef * lb, coef * ub).sum(axis=2) - lam * beta
-            np.maximum(reach, dual.max(axis=1), out=reach)
-        if hold:
-            np.maximum(reach, 0.0, out=reach)
-        else:  # room for the other rows: a row never asks more than (1 − FLOOR_SHARE) of the box's reach
-            width = np.where((lb > -INF) & (ub < INF), ub - lb, 0.0)  # an unbounded side has no finite range
-            reach += FLOOR_SHARE * np.abs(G).dot(width)
-        reach += FLOOR_ROOM
-        raised = reach > h
-        self.floored = int(np.count_nonzero(raised))
-        if self.floored:
-            np.maximum(h, reach, out=h)
+        self.metric.fill(1.0)
+        for w in weights:
+            np.multiply(self.metric, w, out=self.metric)
+        add_regulariser(H, self.metric, self.metric_cap, self.regularization, mu)
+        self._stack(ineq, eq)
+        merge_bounds(bounds, self.nv, out=(self.lb, self.ub))
+        self.floored = solver_box_and_floors(self.lb, self.ub, self._C, self._bu, self._bl, self.m_in, self.m_eq,
+                                             relax == "hold", self._reach)
 
     def _stack(self, ineq: list[Rows], eq: list[Rows]) -> None:
-        m_in = 0
-        for r in ineq:
-            m_in += r.vector.size
-        m = m_in
-        for r in eq:
-            m += r.vector.size
-        if m > self._up.size:
-            self._allocate_rows(max(m, 2 * self._up.size))
-        C, lo, up = self._C, self._lo, self._up
+        """The inequality rows, then the equalities, into C, bu and bl (growing them when they are full)."""
+        self.m_in = sum(r.vector.size for r in ineq)
+        self.m_eq = sum(r.vector.size for r in eq)
+        if self.m_in + self.m_eq > self._reach.size:
+            self._allocate_rows(max(self.m_in + self.m_eq, 2 * self._reach.size))
         k = 0
         for r in ineq:
-            n = r.vector.size
-            C[k:k + n] = r.matrix
-            up[k:k + n] = r.vector
-            k += n
-        self._ineq = ineq  # their labels are only read by diagnostics (``labels``)
-        if m_in > self._lo_unbounded:  # else lo[:m_in] is -INF from a past build
-            lo[:m_in] = -INF
+            stack_rows(self._C, self._bu, self._bl, k, r.matrix, r.vector, False)
+            k += r.vector.size
         for r in eq:
-            n = r.vector.size
-            C[k:k + n] = r.matrix
-            up[k:k + n] = r.vector
-            lo[k:k + n] = r.vector
-            k += n
-        self._lo_unbounded = m_in if eq else max(m_in, self._lo_unbounded)
-        if m_in != self.m_in or m - m_in != self.m_eq:
-            self._set_row_count(m_in, m - m_in)
+            stack_rows(self._C, self._bu, self._bl, k, r.matrix, r.vector, True)
+            k += r.vector.size
+        self._ineq = ineq  # their labels are only read by diagnostics (``labels``)
 
     def solve(self, exact: bool = False) -> QPResult:
         """Solve the last ``build``; never raises for a numerical failure (``ok`` False instead). When an
@@ -404,39 +447,35 @@ class QP:
         the controller relax. ``fallbacks`` counts those solves. ``exact``: daqp at once (the controller's
         fallback levels, after a failure that daqp confirmed: an iterative solver would spend its whole cap)."""
         start = time.perf_counter()
-        if not self._finite_data():
+        m, k = self.m_in + self.m_eq, self.nv + self.m_in + self.m_eq
+        data = (self.H, self.c, self._C[:m], self._bu[:k], self._bl[:k])
+        if not finite_data(*data):
             return QPResult(np.zeros(self.nv), False, "non-finite QP data", float("inf"), time.perf_counter() - start)
         if exact and self._exact is not None:
-            return self._solve_with(self._exact, "daqp", start)
-        result = self._solve_with(self._backend, self.solver, start)
+            return self._solve_with(self._exact, "daqp", data, start)
+        result = self._solve_with(self._backend, self.solver, data, start)
         if result.ok or self._exact is None:
             return result
         self.fallbacks += 1
-        exact = self._solve_with(self._exact, "daqp", start)
+        exact = self._solve_with(self._exact, "daqp", data, start)
         exact.status = f"{result.status}; daqp fallback: {exact.status}"
         return exact
 
-    def _solve_with(self, backend: Solver, name: str, start: float) -> QPResult:
+    def _solve_with(self, backend: Solver, name: str, data: tuple[np.ndarray, ...], start: float) -> QPResult:
+        """``backend``'s solution of ``data`` (H, c, C, bu, bl), clipped to the box and checked against the rows."""
         try:
-            x, status = backend.solve(self.H, self.c, self._C_m, self._bu_k, self._bl_k, self.m_eq)
+            x, status = backend.solve(*data, self.m_eq)
         except (ValueError, RuntimeError, ArithmeticError) as exc:
             x, status = None, f"{name} raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter() - start
-        # a sum is finite iff every entry is (x is a step, far from overflowing): one dot product, no mask
-        if x is None or x.shape != self._ones.shape or not math.isfinite(np.dot(self._ones, x)):
+        # a finite x is clipped into the box, exact on it (merge_bounds never leaves lb > ub) where an iterative
+        # solver may sit 1e-9 outside
+        if x is None or x.shape != (self.nv,) or not clip_to_box(x, self.lb, self.ub):
             return QPResult(np.zeros(self.nv), False, status, float("inf"), elapsed)
-        # exact on the box (merge_bounds never leaves lb > ub); iterative solvers may sit 1e-9 outside
-        np.minimum(np.maximum(x, self.lb, out=x), self.ub, out=x)
         violation = self._row_violation(x)  # the box holds exactly now: only the rows can be violated
         if violation > self.tolerance:
             return QPResult(np.zeros(self.nv), False, f"{status}; violation {violation:.2e}", violation, elapsed)
         return QPResult(x, True, status, violation, elapsed)
-
-    def _finite_data(self) -> bool:
-        """Whether H, c, the rows and their bounds are all finite (a sum is finite iff every entry is, barring
-        overflow, which is as unusable): a solver must never see inf or NaN."""
-        total = self.H.sum() + self.c.sum() + self._C_m.sum() + self._bu_k.sum() + self._bl_k.sum()
-        return math.isfinite(total)
 
     def violation(self, x: np.ndarray) -> float:
         """Largest violation of the bounds and rows by x (nv,), in units of Δq."""
@@ -444,15 +483,8 @@ class QP:
 
     def _row_violation(self, x: np.ndarray) -> float:
         """Largest violation (≥ 0) of the rows alone by x (nv,)."""
-        excess = self._excess
-        if not excess.size:
-            return 0.0
-        np.dot(self._C_m, x, out=self._excess_m)
-        np.subtract(self._excess_m, self._up_m, out=self._excess_m)  # r − h; r − b for the equalities
-        if self.m_eq:  # b − r after r − b: both signs of an equality's error in the one reduction below (exact,
-            # and an in-place np.absolute on a one-row view costs twice this)
-            np.negative(self._excess_eq, out=self._excess_eq_neg)
-        return max(0.0, float(np.maximum.reduce(excess)))  # ndarray.max costs a Python-level wrapper more
+        m = self.m_in + self.m_eq
+        return row_violation(self._C[:m], self._bu[self.nv: self.nv + m], self.m_eq, x)
 
     def active(self, x: np.ndarray, joint_names: Sequence[str], tol: float = 1e-9) -> list[str]:
         """Names of the bounds and inequality rows that bind at x: 'joint:lower', 'joint:upper', row labels."""
