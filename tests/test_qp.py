@@ -73,6 +73,16 @@ def test_solvers_match_daqp_on_random_problems(solver):
         assert violation(x, *problem[2:5]) < 1e-6
 
 
+def test_osqp_prints_nothing(capfd):
+    """OSQP 1.1 printed "Polishing not needed" on stdout after a solve with no active constraint, verbose off;
+    with polishing off it prints nothing (captured at the file descriptor: the C library's own output)."""
+    H, c, C, bu, bl, m_eq = random_problem(np.random.default_rng(13), m_in=3, m_eq=0)
+    bu[:], bl[:NV] = INF, -INF  # nothing binds at the optimum
+    x, status = make_solver("osqp", NV, time_limit=1.0).solve(H, c, C, bu, bl, m_eq)
+    assert x is not None, status
+    assert capfd.readouterr().out == ""
+
+
 def test_daqp_reuses_its_sense_vector_only_for_the_same_row_and_equality_counts():
     """One workspace across problems whose row count, equality count or both change (the same total with a
     different split too), each solved as by a fresh backend, bit for bit."""

@@ -4,8 +4,10 @@ Each ``Solver`` solves ½xᵀHx + cᵀx s.t. lb ≤ x ≤ ub, l ≤ C x ≤ u (e
 own API with preallocated arrays; ``make_solver(name, nv)`` builds one. The QP (``wbc.qp``) assembles the data.
 - ``daqp``: dual active set, exact; the default and the reference of the tests.
 - ``osqp``: ADMM with a fixed sparsity pattern (rows padded to a capacity) updated in place; default
-  tolerance 1e-3 misses the step by its own size (pitfalls.md, pink#163), so eps_abs = 1e-9, eps_rel = 0,
-  polishing on.
+  tolerance 1e-3 misses the step by its own size (pitfalls.md, pink#163), so eps_abs = 1e-9, eps_rel = 0.
+  Polishing off: OSQP 1.1 prints "Polishing not needed" on stdout, whatever ``verbose``, after every solve
+  whose solution has no active constraint. At eps_abs = 1e-9 the ADMM solution is within the QP's 1e-6 row
+  tolerance (measured on the bench's mink-equivalent ticks: within 1e-7 of daqp's, 3e-13 when polished).
 - ``proxqp``: proxsuite dense ProxQP with box constraints, eps_abs = 1e-9.
 Every solver runs under an iteration cap and OSQP under a time limit (``TIME_LIMIT``), so a solve ends within
 milliseconds.
@@ -93,7 +95,7 @@ class _Osqp(Solver):
         self._l, self._u = np.full(n + cap, -INF), np.full(n + cap, INF)
         self._solver = osqp.OSQP()
         self._solver.setup(self._P, np.zeros(n), A, self._l, self._u, verbose=False, eps_abs=1e-9, eps_rel=0.0,
-                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, max_iter=OSQP_ITERATIONS,
+                           eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=False, max_iter=OSQP_ITERATIONS,
                            time_limit=self.time_limit, warm_starting=True, adaptive_rho=True)
         self._status_ok = osqp.SolverStatus.OSQP_SOLVED
 
