@@ -127,8 +127,8 @@ def stack_rows(C: np.ndarray, bu: np.ndarray, bl: np.ndarray, start: int, matrix
     (capacity, nv) and their bounds into the stacked bound vectors bu = [ub; u] and bl = [lb; l], each
     (nv + capacity,) (``Solver``): u = v, and l = v for an equality, −INF for an inequality."""
     n, nv = matrix.shape
-    if nv != C.shape[1] or vector.size != n:
-        raise ValueError("rows: expected a matrix (n, nv) and a vector (n,)")
+    if nv != C.shape[1] or vector.size != n or start + n > C.shape[0]:
+        raise ValueError("rows: expected a matrix (n, nv) and a vector (n,) within C's capacity")
     for i in range(n):
         for j in range(nv):
             C[start + i, j] = matrix[i, j]
@@ -146,13 +146,16 @@ def solver_box_and_floors(lb: np.ndarray, ub: np.ndarray, C: np.ndarray, bu: np.
     rows, m_in inequalities G then m_eq equalities; bu, bl (nv + capacity,): the stacked bounds (``Solver``),
     whose first nv entries get the box with ±inf clipped to ±INF. reach (≥ m_in,): scratch.
 
-    Each bound h_i = bu[nv + i] of an inequality row G_i is raised to the most the box can do along the row:
-    min over the box of G_i Δq, Σ_j min(G_ij lb_j, G_ij ub_j), or more where an equality a Δq = β that the box
-    can meet confines it: the LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a
-    concave piecewise-linear function whose maximum lies at a breakpoint λ = −G_ij/a_j (or λ = 0, the box
-    alone). To that is added ``FLOOR_SHARE`` of the row's range over the bounded joints, or with ``hold``
-    nothing but a floor at 0; then ``FLOOR_ROOM``. When any row is raised, every h_i becomes max(h_i, reach_i),
-    NaN-propagating as ``np.maximum``."""
+    Each bound h_i = bu[nv + i] of an inequality row G_i is raised to the most the box can do along the row (a
+    row asking more is infeasible alone; the hardest braking the box allows is the best step there): min over
+    the box of G_i Δq, Σ_j min(G_ij lb_j, G_ij ub_j), or more where an equality a Δq = β that the box can meet
+    confines it: the LP dual max over λ of Σ_j min((G_ij + λa_j) lb_j, (G_ij + λa_j) ub_j) − λβ, a concave
+    piecewise-linear function whose maximum lies at a breakpoint λ = −G_ij/a_j (or λ = 0, the box alone). The
+    base's lateral row confines its x and y to the heading, which the box alone does not see (measured: ~40 %
+    of the infeasible QPs left, an approach row of the base column floored at a sideways step). To that is
+    added ``FLOOR_SHARE`` of the row's range over the bounded joints, or with ``hold`` nothing but a floor at 0;
+    then ``FLOOR_ROOM``. When any row is raised, every h_i becomes max(h_i, reach_i), NaN-propagating as
+    ``np.maximum``."""
     nv = lb.size
     for j in range(nv):
         if hold:
@@ -244,6 +247,8 @@ def row_violation(C: np.ndarray, u: np.ndarray, m_eq: int, x: np.ndarray) -> flo
     """Largest violation (≥ 0) by x (nv,) of the rows C (m, nv) against u (m,): C_i x ≤ u_i, and C_i x = u_i
     for the last m_eq rows (both signs of the error). A NaN excess makes it 0, as ``max(0.0, nan)`` does."""
     m, nv = C.shape
+    if x.size != nv or u.size != m:
+        raise ValueError("row violation: expected x (nv,) and u (m,) for C (m, nv)")
     worst = -np.inf
     for i in range(m):
         product = 0.0
@@ -372,34 +377,17 @@ class QP:
         """
         if relax is not None and relax not in RELAX_LEVELS:
             raise ConfigError(f"relax = {relax!r}: expected None or one of {list(RELAX_LEVELS)}")
-        H, c, cap = self.H, self.c, self.gain_cap
+        cap = self.gain_cap
         # (term, scale of its linear part): the tasks' terms, then the constraints' recovery terms
         terms = [(task.compute_qp_objective(robot),
                   cap / task.gain if cap is not None and task.gain > cap and task.rate_limited else 1.0)
                  for task in tasks]
-        for con in constraints:
-            if _hooks(type(con))[4]:
-                recovery = con.compute_qp_objective(robot, dt)
-                if recovery is not None:
-                    terms.append((recovery, 1.0))
-        H.fill(0.0)
-        c.fill(0.0)
-        mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
-        for term, scale in terms:
-            mu += term.mu
-            if term.A is not None:
-                add_least_squares(H, c, term.A, term.r, term.rate, scale, dt)
-            elif term.d is not None:
-                add_diagonal(H, c, term.d, term.c if term.has_c else None, term.rate, scale, dt)
-            else:  # the dense form (a user-written task)
-                H += term.H
-                c += scale * term.c
         weights: list[np.ndarray] = []  # the constraints' metrics, W their product
         bounds: list[Bounds] = []
         ineq: list[Rows] = []
         eq: list[Rows] = []
         for con in constraints:
-            metric_hook, bounds_hook, ineq_hook, eq_hook, _ = _hooks(type(con))
+            metric_hook, bounds_hook, ineq_hook, eq_hook, objective_hook = _hooks(type(con))
             if metric_hook:
                 w = con.compute_metric(robot, dt)
                 if w is not None:
@@ -416,6 +404,23 @@ class QP:
                 rows = con.compute_qp_equalities(robot, dt)
                 if rows is not None and rows.vector.size:
                     eq.append(rows)
+            if objective_hook:
+                recovery = con.compute_qp_objective(robot, dt)
+                if recovery is not None:
+                    terms.append((recovery, 1.0))
+        H, c = self.H, self.c
+        H.fill(0.0)
+        c.fill(0.0)
+        mu = 0.0  # the terms' LM damping, added to the diagonal with the regulariser
+        for term, scale in terms:
+            mu += term.mu
+            if term.A is not None:
+                add_least_squares(H, c, term.A, term.r, term.rate, scale, dt)
+            elif term.d is not None:
+                add_diagonal(H, c, term.d, term.c if term.has_c else None, term.rate, scale, dt)
+            else:  # the dense form (a user-written task)
+                H += term.H
+                c += scale * term.c
         self.metric.fill(1.0)
         for w in weights:
             np.multiply(self.metric, w, out=self.metric)
