@@ -43,7 +43,7 @@ class Objective:
     - ``Objective.least_squares(A, r, mu, rate)``: ½‖AΔq + r − dt·rate‖² + ½μ‖Δq‖² less its constant, i.e.
       H = AᵀA + μI and linear term Aᵀ(r − dt·rate), with rows A (k, nv), residual r (k,) (the gain part
       gain·√W e), μ ≥ 0 (LM damping) and ``rate`` (k,) the feed-forward √W ṙ (module docstring), None for 0.
-      The QP stacks the rows of every such term and forms ΣAᵀA and the linear term with one product each.
+      The QP adds AᵀA and the linear term of each such term to its H and c in one compiled pass.
     - ``Objective.diagonal(d, c, mu, rate)``: H = diag(d) + μI with d (nv,), and linear term c − dt·rate with
       c (nv,) or None for c = 0 (then ``has_c`` is False and the QP skips it) and ``rate`` (nv,) the
       feed-forward (W q̇* of a posture), None for 0; the QP adds d to the diagonal of its H.
