@@ -12,9 +12,9 @@ per-DoF velocity, acceleration and jerk limits; the output after dt is what is c
 - ``brake()``: the velocity interface toward zero, a time-optimal jerk-limited stop.
 
 Position limits (Ruckig's community version has none) are kept by a safety filter in ``follow``: after the
-update, the time-optimal stop from the new state is computed (one offline Ruckig trajectory, ~6 us for 17
-DoF); a DoF whose stop would leave [lower, upper] instead brakes this tick from its previous state. By
-induction (a stop that was within the limits stays so as it is followed) the command never crosses a limit
+update, the time-optimal stop from the new state is computed (one offline Ruckig trajectory); a DoF whose stop
+would leave [lower, upper] instead brakes this tick from its previous state. By induction (a stop that was
+within the limits stays so as it is followed) the command never crosses a limit
 it started inside, and velocity, acceleration and jerk stay Ruckig's, so limits hold for the command itself.
 The Ruckig stop is skipped when a closed-form bound on every DoF's stopping excursion already keeps it
 strictly inside (``_surely_inside``), so it only runs near a limit; the bound is conservative, so the mask
@@ -32,7 +32,6 @@ Coordinates are whatever the caller chooses (the controller uses [base forward p
 from __future__ import annotations
 
 from collections.abc import Callable
-from operator import attrgetter
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
@@ -40,10 +39,8 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 from wbc.braking import stop_reach
 from wbc.errors import ConfigError
 
-# Looked up once: an attribute of the enum classes costs ~0.1 us per access.
+# Ruckig's results that mean the update produced a valid trajectory.
 _RUNNING = (Result.Working, Result.Finished)
-_VELOCITY = ControlInterface.Velocity
-_MIN, _MAX = attrgetter("min"), attrgetter("max")
 # Samples of a stop checked by a guard (``stop_path``): the joints' profiles are piecewise cubic with a few
 # phases each, so a few samples follow the distance along the stop closely.
 STOP_SAMPLES = 8
@@ -127,7 +124,7 @@ class Smoother:
         time-optimal stop inside [``lower``, ``upper``] (n,) (±inf: unbounded) and, if given, the stop accepted
         by ``guard`` (module docstring). Returns the mask (n,) of the DoFs the filters made brake."""
         inp = self._input
-        inp.control_interface = _VELOCITY
+        inp.control_interface = ControlInterface.Velocity
         target = np.minimum(np.maximum(target_velocity, self._v_min), self.v_max)  # np.clip costs 2x more
         inp.target_velocity = target.tolist()
         before = self.position, self.velocity, self.acceleration
@@ -195,10 +192,9 @@ class Smoother:
     def stop_extrema(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) position (n,) each of the time-optimal stop from the current state."""
         self._plan_stop()
-        extrema, n = self._stop_trajectory.position_extrema, self.n
-        # fromiter over attrgetter: ~20% cheaper than arrays of list comprehensions
-        return (self.position + np.fromiter(map(_MIN, extrema), float, n),
-                self.position + np.fromiter(map(_MAX, extrema), float, n))
+        extrema = self._stop_trajectory.position_extrema
+        return (self.position + np.array([e.min for e in extrema]),
+                self.position + np.array([e.max for e in extrema]))
 
     def track(self, target_position: np.ndarray, target_velocity: np.ndarray) -> None:
         """One step toward the state (``target_position``, ``target_velocity``), both (n,)."""

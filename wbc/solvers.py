@@ -25,7 +25,7 @@ INF = 1e20  # what the solvers read as "unbounded"
 # Per-solve caps. An active-set solve of nv variables and m rows needs at most a few (nv + m) iterations; the
 # ADMM and proximal solvers converge on this problem in well under a hundred (measured), so the caps only cut
 # runaway solves short. ``QP.time_limit`` (s) bounds the ADMM solve (OSQP's own limit); the others' iteration
-# caps bound them (measured: ProxQP ~5 us an inner iteration here, daqp a few us an active-set change).
+# caps bound them.
 DAQP_ITERATIONS = 1000
 OSQP_ITERATIONS = 4000
 PROXQP_ITERATIONS = 60
