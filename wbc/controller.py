@@ -352,11 +352,12 @@ class Controller:
         lim = robot.limits
         scene_rows = self._obstacle_distances()
         manip: dict[str, Any] = {}
+        penalty = self.config.penalty.parameters()
         for side in ("left", "right"):
             idx = robot.chain_indices(side, self.config.chain)
             J = robot.hand_jacobian(side, self.config.chain)
             d, dJ = (None, None) if scene_rows is None else (scene_rows[0], scene_rows[1][:, idx])
-            m = conventional_and_proposed(J, q[idx], lim.q_min[idx], lim.q_max[idx], d, dJ)
+            m = conventional_and_proposed(J, q[idx], lim.q_min[idx], lim.q_max[idx], d, dJ, penalty)
             manip[side] = {"conventional": m["conventional"]["manipulability"],
                            "extended": m["proposed"]["manipulability"],
                            "conventional_translational": m["conventional_translational"]["manipulability"],

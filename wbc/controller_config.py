@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from wbc.analysis.penalties import PenaltyParameters
 from wbc.constraints.constraint import Constraint
 from wbc.constraints.joint_limits import JointLimitConstraint
 from wbc.constraints.nonholonomic import NonHolonomicBase
@@ -64,6 +65,30 @@ class ObstacleConfig:
 
 
 @dataclass
+class PenaltyConfig:
+    """The penalty parameters of method.md 3-5 (``wbc.analysis.penalties.PenaltyParameters``): k, the eq 15
+    joint-limit factor's scale, enters only the extended-manipulability diagnostics; rho, alpha (1/m), beta and
+    d_min (m) shape the obstacle potential of eq 19, whose gradient weights the QP's metric (the obstacle
+    constraint's ``compute_metric``) and the diagnostics."""
+
+    k: float = 50.0
+    rho: float = 1.0
+    alpha: float = 40.0
+    beta: float = 1.0
+    d_min: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("k", "rho"):
+            number(getattr(self, name), name, above=0)
+        for name in ("alpha", "beta", "d_min"):
+            number(getattr(self, name), name, at_least=0)
+
+    def parameters(self) -> PenaltyParameters:
+        """As the analysis functions take them."""
+        return PenaltyParameters(k=self.k, rho=self.rho, alpha=self.alpha, beta=self.beta, d_min=self.d_min)
+
+
+@dataclass
 class ControllerConfig:
     """Every controller parameter, as data.
 
@@ -77,7 +102,7 @@ class ControllerConfig:
     infeasible QP without the acceleration box, then with hold rows (``wbc.qp.RELAX_LEVELS``), before braking.
     diagnostics_every: compute the expensive diagnostics (extended manipulability, 64 SVDs per hand;
     similarity index; ~1.2 ms on the benchmark machine) every N ticks, 0 = never.
-    chain: the hand chain of the manipulability diagnostics (method.md 11.1).
+    chain: the hand chain of the manipulability diagnostics (method.md 11.1). penalty: ``PenaltyConfig``.
     max_task_rate: the fastest first-order rate (1/s) at which any task may be asked to close its error: each
     task's effective gain is capped at max_task_rate·dt (tasks with ``rate_limited`` False are exempt; inf:
     no cap). Differential IK is myopic: a gain g asks for an error decay at rate g/dt, and once the joints
@@ -103,6 +128,7 @@ class ControllerConfig:
     max_task_rate: float = 10.0
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+    penalty: PenaltyConfig = field(default_factory=PenaltyConfig)
 
     def __post_init__(self) -> None:
         number(self.dt, "dt", above=0)
@@ -147,5 +173,5 @@ def standard_constraints(robot: RobotModel, config: ControllerConfig | None = No
         out.append(ObstacleConstraint(scene, ob.influence_distance, ob.stop_distance, ob.gain, ob.self_collision,
                                       ob.weighting, deceleration=ob.deceleration, jerk=ob.jerk,
                                       max_approach_speed=ob.max_approach_speed, lag_margin=ob.lag_margin,
-                                      capacity_share=ob.capacity_share))
+                                      capacity_share=ob.capacity_share, penalty=config.penalty.parameters()))
     return out
