@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -254,17 +254,32 @@ def path_ceiling(scenario: Scenario, robot: RobotModel, scene: Scene | None, sid
     return path.t[knots], ceiling.s_ceiling
 
 
+class Disturbance(Protocol):
+    """What stands between the plant and a ``ScenarioController`` (e.g. ``wbc.tune.conditions``'s sensor noise
+    and command latency): ``measure`` turns the true state into what the controller sees, ``deliver`` the
+    controller's command into what the plant gets (the true state given, e.g. to hold before the first
+    delayed command arrives). One is made for each run."""
+
+    def measure(self, state: RobotState) -> RobotState: ...
+
+    def deliver(self, command: Command, state: RobotState) -> Command: ...
+
+
 class ScenarioController:
     """The stages' tasks on one ``Controller`` (module docstring); a ``wbc.loop.TickController``.
 
     ``sim``: an object with ``attach(name, side)``, ``detach(name, side)`` and ``object_pose(name)`` (the MuJoCo
     backend, or the emulated servo bus's plant), or None (grasps are then only the hands' holds).
-    ``progress(t)`` is called every tick with the state's time.
+    ``progress(t)`` is called every tick with the state's time. ``disturbance``: what stands between the plant
+    and the controller (``Disturbance``: sensor noise, command latency), or None; the record keeps the true
+    state.
     """
 
     def __init__(self, scenario: Scenario, robot: RobotModel, stages: list[Stage], scene: Scene | None,
-                 sim: Any | None = None, progress: Callable[[float], None] | None = None) -> None:
+                 sim: Any | None = None, progress: Callable[[float], None] | None = None,
+                 disturbance: Disturbance | None = None) -> None:
         self.scenario, self.robot, self.stages, self.sim, self.progress = scenario, robot, stages, sim, progress
+        self.disturbance = disturbance
         self.config = scenario.tracking
         self.controller = Controller(robot, [], standard_constraints(robot, scenario.controller, scene),
                                      config=scenario.controller)
@@ -401,7 +416,11 @@ class ScenarioController:
 
     def tick(self, state: RobotState) -> Command:
         """The stage's targets at the state's time, one controller tick, one record row (never raises in the
-        controller; a fault here is the loop's to brake on)."""
+        controller; a fault here is the loop's to brake on). With a ``disturbance`` the controller sees its
+        measurement of the state and the plant gets its delivery of the command; the record keeps the truth."""
+        true_state = state
+        if self.disturbance is not None:
+            state = self.disturbance.measure(state)
         t = float(state.t)
         k = self.stage_at(t)
         if k != self._stage:
@@ -411,7 +430,9 @@ class ScenarioController:
         tau = t - self.stages[k].start
         self._targets(k, tau, np.asarray(state.q, dtype=float))
         command = self.controller.tick(state)
-        self._record(k, tau, state, command)
+        if self.disturbance is not None:
+            command = self.disturbance.deliver(command, true_state)
+        self._record(k, tau, true_state, command)
         if self.progress is not None:
             self.progress(t)
         return command
@@ -434,9 +455,10 @@ class ScenarioController:
         self.rows.append(row)
 
 
-def build_record(controller: ScenarioController, scene: Scene | None) -> RunRecord:
+def build_record(controller: ScenarioController, scene: Scene | None, manipulability: bool = True) -> RunRecord:
     """The ``RunRecord`` of a finished run: the rows the controller kept, with the hands' positions, S,
-    anisotropy, manipulability (method.md 2, 6, 7) and the distances computed from the measured q."""
+    anisotropy, manipulability (method.md 2, 6, 7; NaN without ``manipulability``, which is most of the cost)
+    and the distances computed from the measured q."""
     robot, rows, stages = controller.robot, controller.rows, controller.stages
     n = len(rows)
     nan3 = np.full((n, 3), np.nan)
@@ -447,15 +469,17 @@ def build_record(controller: ScenarioController, scene: Scene | None) -> RunReco
     obstacle_d, self_d = np.full(n, np.nan), np.full(n, np.nan)
     per_side = {side: {k: np.full(n, np.nan) for k in ("s", "aniso", "conv", "prop")} for side in SIDES}
     position = {side: nan3.copy() for side in SIDES}
+    penalty = controller.scenario.controller.penalty.parameters()
     for i, row in enumerate(rows):
         robot.update(row["q"])
         d = dJ = None
         if scene is not None:
-            # the paper's penalty is the environment's (P eqs 17-23): the obstacle pairs, not the self pairs,
-            # which sit a few cm apart all the time and would scale every proposed value down alike
-            query = scene.query_current()
-            obstacle_rows = np.isin(query.active, scene.obstacle_pairs)
-            d, dJ = query.active_distance[obstacle_rows], query.active_jacobian[obstacle_rows]
+            if manipulability:
+                # the paper's penalty is the environment's (P eqs 17-23): the obstacle pairs, not the self pairs,
+                # which sit a few cm apart all the time and would scale every proposed value down alike
+                query = scene.query_current()
+                obstacle_rows = np.isin(query.active, scene.obstacle_pairs)
+                d, dJ = query.active_distance[obstacle_rows], query.active_jacobian[obstacle_rows]
             if len(scene.pairs):
                 distances = scene.pair_distances(row["q"])
                 if scene.obstacle_pairs.size:
@@ -472,8 +496,10 @@ def build_record(controller: ScenarioController, scene: Scene | None) -> RunReco
             values["aniso"][i] = ellipsoid.anisotropy
             if axis is not None:
                 values["s"][i] = similarity_index(axis, ellipsoid.direction)
+            if not manipulability:
+                continue
             m = conventional_and_proposed(J, row["q"][columns], lim.q_min[columns], lim.q_max[columns], d,
-                                          None if dJ is None else dJ[:, columns])
+                                          None if dJ is None else dJ[:, columns], penalty)
             values["conv"][i] = m["conventional_translational"]["manipulability"]
             values["prop"][i] = m["proposed_translational"]["manipulability"]
     for side in SIDES:
@@ -657,36 +683,52 @@ class RunOutput:
     files: list[Path]
 
 
+def scenario_scene(scenario: Scenario, robot: RobotModel) -> Scene | None:
+    """The collision ``Scene`` of a scenario (its obstacles and self-collision pairs), or None without either."""
+    return Scene(robot, scenario.obstacles, self_collision=scenario.self_collision) \
+        if scenario.obstacles or scenario.self_collision else None
+
+
 def run_scenario(scenario: Scenario, backend: Any, backend_name: str, out_dir: str | Path | None = None,
                  realtime: bool = False, sim: Any | None = None, plots: bool = True,
-                 say: Callable[[str], None] = lambda text: None, options: dict[str, Any] | None = None) -> RunOutput:
+                 say: Callable[[str], None] = lambda text: None, options: dict[str, Any] | None = None,
+                 stages: list[Stage] | None = None, scene: Scene | None = None,
+                 disturbance: Disturbance | None = None, manipulability: bool = True,
+                 progress: bool = True) -> RunOutput:
     """Prepare and run ``scenario`` on the connected ``backend`` through ``wbc.loop`` and, with ``out_dir``,
     write its outputs there (module docstring). ``sim``: where grasps and object poses go (see
-    ``ScenarioController``); ``options``: the run's options, written to params.json."""
+    ``ScenarioController``); ``options``: the run's options, written to params.json.
+
+    For repeated runs of one scenario (``wbc tune``): ``stages`` and ``scene`` already prepared (``prepare``
+    from the scenario's start, ``scenario_scene``; the plans do not depend on the controller and tracking
+    tables), a ``disturbance`` (``ScenarioController``), ``manipulability`` False to leave the record's
+    manipulability out (NaN; the metrics' means are then None), ``progress`` False for no progress bar."""
     robot = backend.robot
-    scene = Scene(robot, scenario.obstacles, self_collision=scenario.self_collision) \
-        if scenario.obstacles or scenario.self_collision else None
+    if scene is None:
+        scene = scenario_scene(scenario, robot)
     started = time.perf_counter()
     q_start = initial_configuration(scenario, robot)
     if sim is not None and hasattr(sim, "place"):
         sim.place(q_start)  # a simulation starts where the scenario does; a robot gets an approach there
-    stages = prepare(scenario, robot, scene, backend.read_state().q, say)
+    if stages is None:
+        stages = prepare(scenario, robot, scene, backend.read_state().q, say)
     prepare_s = time.perf_counter() - started
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     duration = stages[-1].end
-    progress = Progress(duration, scenario.name)
-    controller = ScenarioController(scenario, robot, stages, scene, sim, progress)
+    bar = Progress(duration, scenario.name) if progress else None
+    controller = ScenarioController(scenario, robot, stages, scene, sim, bar, disturbance)
     config = LoopConfig(rate_hz=scenario.rate_hz, duration=duration, realtime=realtime,
                         log_path=None if out is None else out / "log.mcap")
     say(f"running {scenario.name} ({duration:.1f} s, {len(stages)} stages) on {backend_name}")
     started = time.perf_counter()
     result = run_loop(backend, controller, config)
     run_s = time.perf_counter() - started
-    progress.close()
+    if bar is not None:
+        bar.close()
     ctl = controller.controller
-    record = build_record(controller, scene)
+    record = build_record(controller, scene, manipulability)
     metrics = compute_metrics(record, stages, scenario, robot, backend_name, result,
                               {"failures": ctl.failures, "relaxed": ctl.relaxed})
     metrics |= {"prepare_time_s": prepare_s, "run_time_s": run_s}

@@ -406,6 +406,20 @@ class MujocoBackend(Backend):
         adr = self._object_qpos[name]
         return data.qpos[adr: adr + 3].copy(), data.qpos[adr + 3: adr + 7].copy()
 
+    def scale_servos(self, kp: float = 1.0, kv: float = 1.0) -> None:
+        """Scale the joints' position servos (not the base's): stiffness kp and damping kv by these factors,
+        from the next ``enable`` on (a plant unlike its model, for robustness studies: ``wbc tune --robust``).
+        The command's lead (``velocity_feedforward``) keeps the nominal kv/kp, as a controller's servo model
+        would."""
+        for name, value in (("kp", kp), ("kv", kv)):
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"scale_servos: {name} = {value!r}: expected a positive factor")
+        self._require()
+        acts = self._actuator[self.joint_index]
+        self._gain0[acts, 0] *= kp
+        self._bias0[acts, 1] *= kp
+        self._bias0[acts, 2] *= kv
+
     # -- torque --------------------------------------------------------------------------------------
 
     def enable(self) -> None:
