@@ -1,7 +1,8 @@
 """The ``wbc`` command line. ``wbc analyze`` is a contract other tools rely on: keep its JSON keys stable.
 ``wbc plan`` plans a hand path (``wbc.planner``) and writes the plan file. ``wbc run`` runs a scenario
 (``wbc.scenario``, ``wbc.run``) on MuJoCo or the servo bus; ``wbc scenarios`` lists the shipped ones;
-``wbc compare`` prints runs' metrics side by side."""
+``wbc compare`` prints runs' metrics side by side; ``wbc tune`` runs an Optuna study of the controller's
+parameters on a scenario (``wbc.tune``)."""
 
 from __future__ import annotations
 
@@ -282,6 +283,19 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from wbc.tune.study import TuneOptions, tune  # optuna only for wbc tune
+
+    options = TuneOptions(
+        scenario=args.scenario, out=args.out or str(Path("runs") / f"tune-{Path(args.scenario).stem}"),
+        trials=args.trials, workers=args.workers, storage=args.storage, study=args.study, space=args.space,
+        sampler=args.sampler, objective=args.objective, robust=args.robust, quantile=args.quantile,
+        timeout=args.timeout, seed=args.seed, duration=args.duration, mode=args.mode, prune=args.prune,
+        prune_duration=args.prune_duration, holdout=args.holdout, validate=args.validate,
+        trial_timeout=args.trial_timeout, heartbeat=args.heartbeat)
+    return tune(options, say=lambda text: print(text, file=sys.stderr) if args.quiet else print(text))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wbc", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -338,6 +352,40 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     run.set_defaults(run=_run)
+    tune = commands.add_parser("tune", help="tune the controller's weights and gains on a scenario (Optuna)")
+    tune.add_argument("scenario", metavar="SCENARIO|FILE", help="a name of `wbc scenarios` or a scenario file")
+    tune.add_argument("--trials", type=int, default=50, metavar="N", help="trials in the study (a resumed study "
+                                                                            "runs up to N in all; default 50)")
+    tune.add_argument("--workers", type=int, default=1, metavar="K", help="worker processes on this machine")
+    tune.add_argument("--storage", metavar="URL", help="the study's database (default sqlite:///DIR/study.db); "
+                                                       "postgresql://USER:PASS@HOST/DB to join from many hosts")
+    tune.add_argument("--study", metavar="NAME", help="the study's name (default: the scenario's)")
+    tune.add_argument("--space", metavar="FILE", help="search-space TOML (default: wbc/tune/default_space.toml)")
+    tune.add_argument("--sampler", choices=("tpe", "cmaes", "nsga2", "random"), default="tpe")
+    tune.add_argument("--objective", choices=("pareto", "weighted"), default="pareto",
+                      help="pareto: tracking p95, 1 - S/S*, tick time together (default); weighted: one scalar")
+    tune.add_argument("--robust", type=int, default=0, metavar="N", help="score each trial over N seeded "
+                                                                          "randomised conditions")
+    tune.add_argument("--quantile", type=float, default=1.0, metavar="Q",
+                      help="with --robust: the conditions' quantile scored (1 = the worst case, default)")
+    tune.add_argument("--out", metavar="DIR", help="where to write (default runs/tune-SCENARIO)")
+    tune.add_argument("--timeout", type=float, metavar="S", help="stop starting trials after S seconds")
+    tune.add_argument("--seed", type=int, default=0, help="seed of the conditions (and the samplers)")
+    tune.add_argument("--duration", type=float, metavar="FACTOR", help="tune on the scenario shortened by FACTOR "
+                                                                       "in (0, 1] (as wbc run --duration)")
+    tune.add_argument("--mode", choices=("plan", "reactive"), help="override the scenario's mode")
+    tune.add_argument("--prune", action=argparse.BooleanOptionalAction, default=True,
+                      help="screen each trial on a shortened run and prune the hopeless (default on)")
+    tune.add_argument("--prune-duration", type=float, default=0.3, metavar="FACTOR",
+                      help="the screening run's shortening factor (default 0.3)")
+    tune.add_argument("--holdout", type=int, default=3, metavar="N", help="held-out conditions of the validation")
+    tune.add_argument("--validate", action=argparse.BooleanOptionalAction, default=True,
+                      help="re-run the chosen parameters and the defaults at the end (default on)")
+    tune.add_argument("--trial-timeout", type=float, metavar="S", help="a trial running longer fails")
+    tune.add_argument("--heartbeat", type=float, default=10.0, metavar="S",
+                      help="heartbeat period; a trial silent for 3 periods is marked failed (default 10)")
+    tune.add_argument("--quiet", action="store_true", help="messages to stderr only")
+    tune.set_defaults(run=_tune)
     listing = commands.add_parser("scenarios", help="list the shipped scenarios")
     listing.set_defaults(run=_scenarios)
     compare = commands.add_parser("compare", help="print runs' metrics side by side")
