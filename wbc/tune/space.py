@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from wbc.controller_config import ControllerConfig
-from wbc.errors import ConfigError
+from wbc.errors import ConfigError, InputError
 from wbc.fields import Fields, dataclass_from_mapping, read_toml, shown
 from wbc.planner import PlannerConfig
 from wbc.tracking import TrackingConfig
@@ -140,6 +140,9 @@ def _check_value(table: Fields, cls: type, key: str, value: Any, label: str | No
         dataclass_from_mapping(cls, {key: value}, table.file, table.path)
     except ConfigError as exc:
         text = str(exc)
+        raise ConfigError(text if label is None else f"{text} ({label} of the range)") from None
+    except InputError as exc:  # a config whose own check raises InputError (TrackingConfig): name the file
+        text = f"{table.file}: {table.path}.{exc}"
         raise ConfigError(text if label is None else f"{text} ({label} of the range)") from None
 
 

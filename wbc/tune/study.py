@@ -40,6 +40,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -61,7 +62,8 @@ OBJECTIVE_MODES = ("pareto", "weighted")
 PRUNE_STARTUP = 8  # completed trials before the median rule prunes
 HOLDOUT_BASE = 5000  # held-out condition seeds start here (tuning seeds: 0 .. N-1), both offset by 10000·seed
 VALIDATION_RATE = 500.0  # Hz: the nominal scenario is also validated at this rate
-_POLL = 0.5  # s between the coordinator's looks at the storage
+SCHEMA_RETRIES = 5  # tries to open a storage whose schema another process is creating at the same moment
+_POLL = 1.0  # s between the coordinator's looks at its workers and the storage
 _STUDY_ATTR = "wbc_tune"
 
 
@@ -179,21 +181,38 @@ def open_storage(url: str, heartbeat: float) -> Any:
     if scheme not in ("sqlite", "postgresql", "mysql"):
         raise InputError(f"--storage = {shown(shown_url(url))}: expected a database URL sqlite:///FILE, "
                          f"postgresql://USER:PASSWORD@HOST[:PORT]/DB or mysql://...")
+    given = url
+    if url.startswith("postgresql://"):  # the driver that is installed (SQLAlchemy 2.1 defaults to psycopg 3)
+        url = f"postgresql+{_postgres_driver()}://" + url[len("postgresql://"):]
     kwargs: dict[str, Any] = {"pool_pre_ping": True}
     if scheme == "sqlite":
         kwargs["connect_args"] = {"timeout": 60}
     elif scheme == "postgresql":
         kwargs["connect_args"] = {"connect_timeout": 10}
-    try:
-        return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, heartbeat_interval=math.ceil(heartbeat),
-                                          grace_period=math.ceil(3 * heartbeat) + 2)
-    except ImportError as exc:
-        raise InputError(f"--storage {shown_url(url)}: no database driver for it ({exc}); for PostgreSQL: "
-                         f"pip install psycopg2-binary") from None
-    except Exception as exc:  # sqlalchemy's OperationalError, ArgumentError, ...
-        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()
-        raise InputError(f"--storage {shown_url(url)}: cannot open the study storage: "
-                         f"{reason[0] if reason else type(exc).__name__}") from None
+    for attempt in range(SCHEMA_RETRIES + 1):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, heartbeat_interval=math.ceil(heartbeat),
+                                              grace_period=math.ceil(3 * heartbeat) + 2)
+        except ImportError as exc:
+            raise InputError(f"--storage {shown_url(given)}: no database driver for it ({exc}); for PostgreSQL: "
+                             f"pip install psycopg2-binary (or psycopg[binary])") from None
+        except Exception as exc:  # sqlalchemy's OperationalError, ArgumentError, ...
+            text = str(getattr(exc, "orig", None) or exc)
+            # processes creating the schema of a new database at once: one wins, the others find it made
+            if attempt < SCHEMA_RETRIES and ("duplicate key" in text or "already exists" in text):
+                time.sleep(1.0 + attempt)
+                continue
+            reason = text.strip().splitlines()
+            raise InputError(f"--storage {shown_url(given)}: cannot open the study storage: "
+                             f"{reason[0] if reason else type(exc).__name__}") from None
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _postgres_driver() -> str:
+    """'psycopg' (3) if it is installed, else 'psycopg2' (what SQLAlchemy then reports missing, if neither)."""
+    import importlib.util
+
+    return "psycopg" if importlib.util.find_spec("psycopg") is not None else "psycopg2"
 
 
 def study_record(options: TuneOptions, scenario: Scenario, space: Space) -> dict[str, Any]:
@@ -301,6 +320,7 @@ class TrialRunner:
     def _trial(self, trial: Any) -> Any:
         import optuna
 
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         values = self.space.suggest(trial)
         params = tables(values)
         runs: list[dict[str, Any]] = []
@@ -425,10 +445,15 @@ def run_workers(options: TuneOptions, study: Any, say: Callable[[str], None]) ->
     bar = Bar(options.trials)
     for k in range(options.workers):
         start(k)
+    polls, best = 0, ""
     try:
         while procs:
             time.sleep(_POLL)
-            bar.show(finished_count(study), _best_text(study, options))
+            if bar.enabled:
+                if polls % 10 == 0:  # choosing reads every trial: not at every poll
+                    best = _best_text(study, options)
+                bar.show(finished_count(study), best)
+            polls += 1
             for k, proc in list(procs.items()):
                 code = proc.poll()
                 if code is None:
@@ -451,7 +476,8 @@ def run_workers(options: TuneOptions, study: Any, say: Callable[[str], None]) ->
             proc.wait()
         raise
     finally:
-        bar.show(finished_count(study), _best_text(study, options))
+        if bar.enabled:
+            bar.show(finished_count(study), _best_text(study, options))
         bar.close()
 
 
