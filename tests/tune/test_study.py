@@ -1,0 +1,81 @@
+"""A short ``wbc tune`` study end to end: killed mid-run (SIGKILL) and resumed with every finished trial kept,
+two workers on one storage, better than the defaults, and its params file run by ``wbc run``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import optuna
+import pytest
+
+from tests.tune.conftest import DURATION, tune_command, with_cache
+from wbc.tune.objective import SIMILARITY, TRACKING
+
+TRIALS = 8
+
+
+def _complete(db) -> int:
+    try:
+        with sqlite3.connect(db, timeout=5) as con:
+            return con.execute("select count(*) from trials where state = 'COMPLETE'").fetchone()[0]
+    except sqlite3.Error:  # not created yet
+        return 0
+
+
+def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path, tuning_files):
+    scenario, space, cache = tuning_files
+    out = with_cache(tmp_path / "study", cache)
+    command = tune_command(scenario, space, out, "--trials", str(TRIALS), "--workers", "2", "--holdout", "0")
+    first = subprocess.Popen([*command, "--no-validate"], start_new_session=True, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    try:
+        while _complete(out / "study.db") < 3:
+            assert first.poll() is None, "the study ended before it could be killed"
+            assert time.time() < deadline, "no three trials in 120 s"
+            time.sleep(0.1)
+    finally:
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
+    storage = f"sqlite:///{out / 'study.db'}"
+    before = optuna.load_study(study_name="heavy_damping", storage=storage)
+    kept = {t.number: t.values for t in before.trials if t.state == optuna.trial.TrialState.COMPLETE}
+    assert 3 <= len(kept) < TRIALS
+
+    second = subprocess.run(command, capture_output=True, text=True, timeout=240)
+    assert second.returncode == 0, second.stdout + second.stderr
+    study = optuna.load_study(study_name="heavy_damping", storage=storage)
+    trials = study.trials
+    for number, values in kept.items():  # every trial finished before the kill is still there, unchanged
+        assert trials[number].state == optuna.trial.TrialState.COMPLETE and trials[number].values == values
+    states = [t.state for t in trials]
+    assert optuna.trial.TrialState.RUNNING not in states  # the killed ones are recorded as failed
+    assert len([s for s in states if s.is_finished()]) >= TRIALS
+    workers = {t.user_attrs["worker"] for t in trials if t.state == optuna.trial.TrialState.COMPLETE}
+    assert len(workers) >= 2  # trials of several worker processes in one study
+    assert len({t.params["tracking.damping"] for t in trials if t.params}) == len([t for t in trials if t.params])
+
+    default = next(t for t in trials if t.user_attrs.get("role") == "default")
+    summary = json.loads((out / "summary.json").read_text())
+    chosen = summary["result"]
+    assert chosen[TRACKING] < 0.7 * default.user_attrs["result"][TRACKING]
+    assert chosen[SIMILARITY] <= default.user_attrs["result"][SIMILARITY]
+    for name in ("best.toml", "trials.csv", "pareto_front.png", "optimization_history.png", "validation.json"):
+        assert (out / name).is_file(), name
+    assert "default" in second.stdout and "tuned" in second.stdout and "500 Hz" in second.stdout
+    with (out / "trials.csv").open() as stream:
+        assert len(list(csv.DictReader(stream))) == len(trials)
+
+    run = subprocess.run([sys.executable, "-m", "wbc.cli", "run", str(scenario), "--params", str(out / "best.toml"),
+                          "--duration", str(DURATION), "--no-plots", "--json", "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(run.stdout)
+    assert metrics["p95_tracking_error_m"] == pytest.approx(chosen[TRACKING], rel=1e-9)
