@@ -377,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--prune", action=argparse.BooleanOptionalAction, default=True,
                       help="screen each trial on a shortened run and prune the hopeless (default on)")
     tune.add_argument("--prune-duration", type=float, default=0.3, metavar="FACTOR",
-                      help="the screening run's shortening factor (default 0.3)")
+                      help="the screening run's shortening factor (default 0.3; 0: no screening run, "
+                           "pruning between the conditions only)")
     tune.add_argument("--holdout", type=int, default=3, metavar="N", help="held-out conditions of the validation")
     tune.add_argument("--validate", action=argparse.BooleanOptionalAction, default=True,
                       help="re-run the chosen parameters and the defaults at the end (default on)")

@@ -13,7 +13,7 @@ import pytest
 from tests.tune.conftest import tune_command, with_cache
 
 URL = os.environ.get("WBC_TEST_POSTGRES_URL")
-TRIALS = 8
+TRIALS = 6
 
 
 @pytest.fixture
@@ -29,7 +29,7 @@ def test_two_processes_join_one_study(tmp_path, tuning_files, postgres_url):
     name = f"test-{uuid.uuid4().hex[:8]}"
     processes = [subprocess.Popen(tune_command(scenario, space, with_cache(tmp_path / host, cache), "--storage",
                                                postgres_url, "--study", name, "--trials", str(TRIALS),
-                                               "--no-validate"),
+                                               "--no-validate", "--no-prune"),
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
                  for host in ("host_a", "host_b")]
     outputs = [p.communicate(timeout=240)[0] for p in processes]

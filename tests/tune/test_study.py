@@ -29,21 +29,37 @@ def _complete(db) -> int:
         return 0
 
 
+def _running(db) -> tuple[int, int] | None:
+    """(trial number, worker pid) of a running trial, if any."""
+    with sqlite3.connect(db, timeout=5) as con:
+        row = con.execute("select t.number, a.value_json from trials t join trial_user_attributes a on "
+                          "t.trial_id = a.trial_id where t.state = 'RUNNING' and a.key = 'worker'").fetchone()
+    return None if row is None else (row[0], int(json.loads(row[1]).rsplit(":", 1)[1]))
+
+
 def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path, tuning_files):
     scenario, space, cache = tuning_files
     out = with_cache(tmp_path / "study", cache)
     command = tune_command(scenario, space, out, "--trials", str(TRIALS), "--workers", "2", "--holdout", "0")
-    first = subprocess.Popen([*command, "--no-validate"], start_new_session=True, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+    log = (tmp_path / "first.log").open("w")
+    first = subprocess.Popen([*command, "--no-validate"], start_new_session=True, stdout=log, stderr=log)
     deadline = time.time() + 120
+    crashed = None
     try:
         while _complete(out / "study.db") < 3:
             assert first.poll() is None, "the study ended before it could be killed"
             assert time.time() < deadline, "no three trials in 120 s"
+            if crashed is None and _complete(out / "study.db") >= 1:
+                crashed = _running(out / "study.db")
+                if crashed is not None:  # a worker dies mid-trial (as in a crash): it is started again
+                    os.kill(crashed[1], signal.SIGKILL)
             time.sleep(0.1)
     finally:
         os.killpg(first.pid, signal.SIGKILL)
         first.wait()
+        log.close()
+    assert crashed is not None
+    assert "starting it again" in (tmp_path / "first.log").read_text()
     storage = f"sqlite:///{out / 'study.db'}"
     before = optuna.load_study(study_name="heavy_damping", storage=storage)
     kept = {t.number: t.values for t in before.trials if t.state == optuna.trial.TrialState.COMPLETE}
@@ -53,6 +69,7 @@ def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path
     assert second.returncode == 0, second.stdout + second.stderr
     study = optuna.load_study(study_name="heavy_damping", storage=storage)
     trials = study.trials
+    assert trials[crashed[0]].state == optuna.trial.TrialState.FAIL  # the crashed worker's trial
     for number, values in kept.items():  # every trial finished before the kill is still there, unchanged
         assert trials[number].state == optuna.trial.TrialState.COMPLETE and trials[number].values == values
     states = [t.state for t in trials]
@@ -79,3 +96,14 @@ def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path
     assert run.returncode == 0, run.stderr
     metrics = json.loads(run.stdout)
     assert metrics["p95_tracking_error_m"] == pytest.approx(chosen[TRACKING], rel=1e-9)
+
+
+def test_a_trial_past_its_time_limit_is_recorded_as_failed(tmp_path, tuning_files):
+    scenario, space, cache = tuning_files
+    out = with_cache(tmp_path / "study", cache)
+    run = subprocess.run(tune_command(scenario, space, out, "--trials", "2", "--trial-timeout", "0.5",
+                                      "--no-validate"), capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1 and "no feasible trial" in run.stdout, run.stdout + run.stderr
+    study = optuna.load_study(study_name="heavy_damping", storage=f"sqlite:///{out / 'study.db'}")
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL] * 2
+    assert all("timed out after" in t.user_attrs["error"] for t in study.trials)

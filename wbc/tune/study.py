@@ -14,7 +14,7 @@ until the study holds ``--trials N`` (counting finished and running ones, so K p
 parameters (the defaults, ``role = default``).
 
 **A trial.** Its parameters (``wbc.tune.space``) run first on the nominal scenario shortened by
-``prune_duration`` (a screening run), then under each of the study's conditions (``--robust N``: N seeded
+``prune_duration`` (a screening run; 0: none), then under each of the study's conditions (``--robust N``: N seeded
 randomised conditions, ``wbc.tune.conditions``; else the nominal scenario alone). After every run it is pruned
 when it is already infeasible (a collision, limit violation, QP failure or fault) or when its worst tracking p95
 so far is worse than the median of the completed trials' at the same step (after ``PRUNE_STARTUP`` of them).
@@ -120,7 +120,7 @@ class TuneOptions:
         if self.sampler == "cmaes" and self.objective != "weighted":
             raise InputError("--sampler = 'cmaes': CMA-ES optimises one objective; add --objective weighted")
         number(self.quantile, "--quantile", above=0, at_most=1, error=InputError)
-        number(self.prune_duration, "--prune-duration", above=0, at_most=1, error=InputError)
+        number(self.prune_duration, "--prune-duration", at_least=0, at_most=1, error=InputError)
         number(self.heartbeat, "--heartbeat", above=0, error=InputError)
         if self.duration is not None:
             number(self.duration, "--duration", above=0, at_most=1, error=InputError)
@@ -281,7 +281,7 @@ def trial_budget(options: TuneOptions, scenario: Scenario, robust: RobustConfig)
     if options.trial_timeout is not None:
         return options.trial_timeout
     fastest = max([scenario.rate_hz, *(robust.rates_hz if options.robust else ())])
-    runs = max(options.robust, 1) + (1 if options.prune else 0)
+    runs = max(options.robust, 1) + (1 if options.prune and options.prune_duration > 0 else 0)
     return runs * (30.0 + 5.0 * (scenario.duration + 5.0) * fastest / 100.0)
 
 
@@ -298,18 +298,26 @@ class TrialRunner:
         self.seeds = tuning_seeds(options)
         self.budget = trial_budget(options, scenario, self.robust)
         self.multi = options.objective != "weighted"
+        self.timed_out = False
 
     def __call__(self, trial: Any) -> Any:
+        # The alarm raises in the main thread wherever it is; where that is a finaliser (a weakref callback of
+        # the database layer) Python prints and drops the exception, so the alarm repeats every second and the
+        # trial also checks the flag after every run.
+        self.timed_out = False
+
         def alarm(signum: int, frame: Any) -> None:
+            self.timed_out = True
             raise TrialTimeout
 
         previous = signal.signal(signal.SIGALRM, alarm)
-        signal.setitimer(signal.ITIMER_REAL, self.budget)
+        signal.setitimer(signal.ITIMER_REAL, self.budget, 1.0)
         try:
             return self._trial(trial)
         except TrialTimeout:
-            trial.set_user_attr("error", f"timed out after {self.budget:.0f} s")
-            raise TrialTimedOut(f"trial {trial.number}: timed out after {self.budget:.0f} s") from None
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            trial.set_user_attr("error", f"timed out after {self.budget:g} s")
+            raise TrialTimedOut(f"trial {trial.number}: timed out after {self.budget:g} s") from None
         except WbcError as exc:
             trial.set_user_attr("error", str(exc))
             raise
@@ -325,13 +333,15 @@ class TrialRunner:
         params = tables(values)
         runs: list[dict[str, Any]] = []
         steps: list[tuple[str, Condition, float | None]] = []
-        if self.options.prune:
+        if self.options.prune and self.options.prune_duration > 0:
             steps.append(("screen", NOMINAL, self.options.prune_duration))
         steps += [(f"seed {s}", self.evaluator.condition(s), None) for s in self.seeds] if self.seeds else \
             [("nominal", NOMINAL, None)]
         scored: list[dict[str, Any]] = []
         for step, (label, condition, shortened) in enumerate(steps):
             numbers = self.evaluator.run(params, condition, shortened)
+            if self.timed_out:
+                raise TrialTimeout
             numbers["label"], numbers["condition"] = label, condition.describe()
             runs.append(numbers)
             if shortened is None:
