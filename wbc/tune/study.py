@@ -614,7 +614,7 @@ def write_csv(path: Path, study: Any, space: Space) -> None:
     names = [p.name for p in space.varied]
     extra = ("relaxed_ticks", "ticks", "weighted")
     columns = ["number", "state", "role", "feasible", "duration_s", *OBJECTIVES, *CONSTRAINTS, *extra, *names,
-               "pruned_at", "error"]
+               "pruned_at", "worker", "error"]
     with path.open("w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(columns)
@@ -625,7 +625,7 @@ def write_csv(path: Path, study: Any, space: Space) -> None:
             row = [t.number, t.state.name, t.user_attrs.get("role", ""), is_feasible(t), duration,
                    *(result.get(k) for k in OBJECTIVES), *(t.constraints.get(k) for k in CONSTRAINTS),
                    *(result.get(k) for k in extra), *(t.params.get(n) for n in names),
-                   t.user_attrs.get("pruned_at", ""), t.user_attrs.get("error", "")]
+                   t.user_attrs.get("pruned_at", ""), t.user_attrs.get("worker", ""), t.user_attrs.get("error", "")]
             writer.writerow(["" if v is None else v for v in row])
 
 
