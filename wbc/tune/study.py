@@ -713,7 +713,7 @@ def validate(options: TuneOptions, scenario: Scenario, space: Space, chosen: Any
     for name, conditions in groups:
         entry = {}
         for label, p in (("default", None), ("tuned", params)):
-            runs = [evaluator.run(p, c) for c in conditions]
+            runs = [evaluator.run(p, c) | {"condition": c.describe()} for c in conditions]
             entry[label] = aggregate(runs, options.quantile) | {"runs": runs}
         out[name] = entry
     return out
