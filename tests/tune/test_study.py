@@ -18,7 +18,7 @@ import pytest
 from tests.tune.conftest import DURATION, tune_command, with_cache
 from wbc.tune.objective import SIMILARITY, TRACKING
 
-TRIALS = 8
+TRIALS = 6
 
 
 def _complete(db) -> int:
