@@ -53,7 +53,8 @@ class RunRecord:
     robot-robot pair distance, m (NaN without such pairs). base_velocity (T, 2): the base's forward and
     lateral velocity in its own frame, m/s (zeros without a base). tick_time_us (T,): the controller's
     compute time per tick. braking (T,): the tick's command was a brake. objects: name -> (T, 3) position of
-    each free object in the scene (NaN where the backend cannot say).
+    each free object in the scene (NaN where the backend cannot say); object_orientation: name -> (T, 4) its
+    orientation quaternion [w, x, y, z] (for rendering; empty in records written before it was kept).
     """
 
     t: np.ndarray
@@ -69,6 +70,7 @@ class RunRecord:
     tick_time_us: np.ndarray
     braking: np.ndarray
     objects: dict[str, np.ndarray] = field(default_factory=dict)
+    object_orientation: dict[str, np.ndarray] = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
         """Write the record as compressed NumPy arrays (``load_record`` reads it back)."""
@@ -81,6 +83,8 @@ class RunRecord:
                 arrays[f"hand.{side}.{name}"] = value
         for name, value in self.objects.items():
             arrays[f"object.{name}"] = value
+        for name, value in self.object_orientation.items():
+            arrays[f"object_quat.{name}"] = value
         meta = {"joint_names": self.joint_names, "phases": self.phases}
         np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
 
@@ -91,13 +95,17 @@ def load_record(path: str | Path) -> RunRecord:
         meta = json.loads(str(data["meta"]))
         hands: dict[str, dict[str, np.ndarray]] = {}
         objects: dict[str, np.ndarray] = {}
+        orientation: dict[str, np.ndarray] = {}
         for key in data.files:
             if key.startswith("hand."):
                 _, side, name = key.split(".", 2)
                 hands.setdefault(side, {})[name] = data[key]
             elif key.startswith("object."):
                 objects[key.removeprefix("object.")] = data[key]
+            elif key.startswith("object_quat."):
+                orientation[key.removeprefix("object_quat.")] = data[key]
         plain = {k: data[k] for k in ("t", "q", "q_command", "phase", "obstacle_distance", "self_distance",
                                       "base_velocity", "tick_time_us", "braking")}
     return RunRecord(joint_names=list(meta["joint_names"]), phases=list(meta["phases"]),
-                     hands={side: HandRecord(**values) for side, values in hands.items()}, objects=objects, **plain)
+                     hands={side: HandRecord(**values) for side, values in hands.items()}, objects=objects,
+                     object_orientation=orientation, **plain)

@@ -45,6 +45,7 @@ from wbc.differential_drive import base_twist_from_world, to_world
 from wbc.errors import ConfigError, InputError
 from wbc.ik import HandProblem
 from wbc.loop import LoopConfig, LoopResult, run_loop
+from wbc.overlays import OverlayFrame, OverlayOptions, closest_obstacle, draw, hand_view
 from wbc.paths import PathSamples, check_clearance, check_reachable
 from wbc.planner import Plan, knot_ceiling, plan_path
 from wbc.record import SIDES, HandRecord, RunRecord
@@ -430,8 +431,54 @@ class ScenarioController:
                 row[f"target.{side}"] = self._holds[side].p_world_target.copy()
         if self.sim is not None:
             for obj in self.scenario.objects:
-                row[f"object.{obj.name}"] = np.asarray(self.sim.object_pose(obj.name)[0], dtype=float)
+                position, orientation = self.sim.object_pose(obj.name)
+                row[f"object.{obj.name}"] = np.asarray(position, dtype=float)
+                row[f"object_quat.{obj.name}"] = np.asarray(orientation, dtype=float)
         self.rows.append(row)
+
+
+class LiveOverlays:
+    """What ``wbc run --viewer`` draws over the scene at each viewer refresh (``MujocoBackend.decorate``): the
+    decorations of ``wbc.overlays`` at the last recorded tick of a running ``ScenarioController`` — each hand's
+    ellipsoids and major axis, the desired axis, the path it has travelled since the start (the trail, from every
+    tick recorded) and the path its stage plans for it, and the closest obstacle's distance line. Computed on a
+    robot model and a scene of its own, so the controller's kinematics caches are never touched; it only reads
+    the controller's records."""
+
+    def __init__(self, controller: ScenarioController, options: OverlayOptions | None = None) -> None:
+        self.controller, self.options = controller, options if options is not None else OverlayOptions()
+        scenario = controller.scenario
+        self.robot = RobotModel(scenario.robot)
+        self.scene = Scene(self.robot, scenario.obstacles, self_collision=False) if scenario.obstacles else None
+        self.trails: dict[str, list[np.ndarray]] = {side: [] for side in SIDES}
+        self._seen = 0
+        self.frames = 0
+        self.last: OverlayFrame | None = None
+
+    def frame(self) -> OverlayFrame | None:
+        """The overlay frame of the controller's last recorded tick (None before the first)."""
+        rows, robot = self.controller.rows, self.robot
+        if not rows:
+            return None
+        for row in rows[self._seen:]:  # the trails take every tick, not only the refreshes'
+            robot.update(row["q"])
+            for side in SIDES:
+                self.trails[side].append(robot.position(robot.hand_frame(side)))
+        self._seen = len(rows)
+        row = rows[-1]
+        robot.update(row["q"])
+        stage = self.controller.stages[row["stage"]]
+        followers = self.controller._followers
+        hands = tuple(hand_view(robot, side, row.get(f"axis.{side}"), np.array(self.trails[side]),
+                                followers[side].path.position if side in followers else None) for side in SIDES)
+        return OverlayFrame(row["t"], stage.name, hands, closest_obstacle(self.scene, row["q"]))
+
+    def __call__(self, scene: Any) -> None:
+        frame = self.frame()
+        if frame is not None:
+            draw(scene, frame, self.options)
+            self.frames += 1
+            self.last = frame
 
 
 def build_record(controller: ScenarioController, scene: Scene | None) -> RunRecord:
@@ -496,10 +543,12 @@ def build_record(controller: ScenarioController, scene: Scene | None) -> RunReco
         base_velocity = np.stack((twist[0], twist[1]), axis=1)
     objects = {obj.name: np.array([r.get(f"object.{obj.name}", np.full(3, np.nan)) for r in rows]).reshape(n, 3)
                for obj in controller.scenario.objects}
+    orientation = {obj.name: np.array([r.get(f"object_quat.{obj.name}", np.full(4, np.nan)) for r in rows])
+                   .reshape(n, 4) for obj in controller.scenario.objects}
     return RunRecord(t, list(robot.joint_names), q, np.array([r["q_command"] for r in rows]).reshape(n, robot.nq),
                      np.array([r["stage"] for r in rows], dtype=int), [s.name for s in stages], hands, obstacle_d,
                      self_d, base_velocity, np.array([r["tick_time_us"] for r in rows]),
-                     np.array([r["braking"] for r in rows], dtype=bool), objects)
+                     np.array([r["braking"] for r in rows], dtype=bool), objects, orientation)
 
 
 def _stat(values: np.ndarray, how: Callable[[np.ndarray], Any]) -> float | None:
@@ -659,10 +708,12 @@ class RunOutput:
 
 def run_scenario(scenario: Scenario, backend: Any, backend_name: str, out_dir: str | Path | None = None,
                  realtime: bool = False, sim: Any | None = None, plots: bool = True,
-                 say: Callable[[str], None] = lambda text: None, options: dict[str, Any] | None = None) -> RunOutput:
+                 say: Callable[[str], None] = lambda text: None, options: dict[str, Any] | None = None,
+                 overlays: OverlayOptions | None = None) -> RunOutput:
     """Prepare and run ``scenario`` on the connected ``backend`` through ``wbc.loop`` and, with ``out_dir``,
     write its outputs there (module docstring). ``sim``: where grasps and object poses go (see
-    ``ScenarioController``); ``options``: the run's options, written to params.json."""
+    ``ScenarioController``); ``options``: the run's options, written to params.json. A backend with a viewer
+    open (``use_viewer``) draws ``LiveOverlays`` (with ``overlays``) at its refreshes."""
     robot = backend.robot
     scene = Scene(robot, scenario.obstacles, self_collision=scenario.self_collision) \
         if scenario.obstacles or scenario.self_collision else None
@@ -678,6 +729,8 @@ def run_scenario(scenario: Scenario, backend: Any, backend_name: str, out_dir: s
     duration = stages[-1].end
     progress = Progress(duration, scenario.name)
     controller = ScenarioController(scenario, robot, stages, scene, sim, progress)
+    if getattr(backend, "use_viewer", False) and getattr(backend, "decorate", None) is None:
+        backend.decorate = LiveOverlays(controller, overlays)
     config = LoopConfig(rate_hz=scenario.rate_hz, duration=duration, realtime=realtime,
                         log_path=None if out is None else out / "log.mcap")
     say(f"running {scenario.name} ({duration:.1f} s, {len(stages)} stages) on {backend_name}")
@@ -697,9 +750,10 @@ def run_scenario(scenario: Scenario, backend: Any, backend_name: str, out_dir: s
 def run_on(scenario: Scenario, backend_name: str = "mujoco", out_dir: str | Path | None = None,
            port: str | None = None, emulate: bool = False, viewer: bool = False, realtime: bool = False,
            plots: bool = True, say: Callable[[str], None] = lambda text: None,
-           options: dict[str, Any] | None = None) -> RunOutput:
+           options: dict[str, Any] | None = None, overlays: OverlayOptions | None = None) -> RunOutput:
     """Open the backend ``backend_name`` (``wbc.backends.open``: MuJoCo, or the servo bus at ``port`` or
-    emulated) for ``scenario``'s scene and run it there (``run_scenario``); what ``wbc run`` does."""
+    emulated) for ``scenario``'s scene and run it there (``run_scenario``); what ``wbc run`` does. ``overlays``:
+    what the viewer draws (``LiveOverlays``)."""
     robot = RobotModel(scenario.robot)
     options = {"backend": backend_name, "port": port, "emulate": emulate, "mode": scenario.mode,
                "realtime": realtime, "seed": scenario.seed, **(options or {})}
@@ -707,7 +761,7 @@ def run_on(scenario: Scenario, backend_name: str = "mujoco", out_dir: str | Path
     with open_backend(backend_name, robot, scenario.obstacles, objects, 1.0 / scenario.rate_hz, port, emulate,
                       viewer) as (backend, sim):
         return run_scenario(scenario, backend, backend_name, out_dir, realtime=realtime, sim=sim, plots=plots,
-                            say=say, options=options)
+                            say=say, options=options, overlays=overlays)
 
 
 def write_outputs(out: Path, scenario: Scenario, record: RunRecord, metrics: dict[str, Any], robot: RobotModel,

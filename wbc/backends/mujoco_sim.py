@@ -24,7 +24,8 @@ table and the floor. Contact bits (contype / conaffinity): robot 2 / 1, obstacle
 objects 4 / 31, planes of the world body get conaffinity 4 (they hold objects only).
 
 The simulation runs headless; ``viewer=True`` opens ``mujoco.viewer`` in passive mode and draws each hand's
-translational velocity-manipulability ellipsoid.
+translational velocity-manipulability ellipsoid, or what ``decorate(user_scn)`` adds at each refresh (``wbc run
+--viewer``: ``wbc.run.LiveOverlays``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import mujoco
@@ -245,6 +246,9 @@ class MujocoBackend(Backend):
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._viewer = None
+        # what the viewer draws over the scene at each refresh: decorate(user_scn) (wbc.run's live overlays), or
+        # by default each hand's velocity ellipsoid
+        self.decorate: Callable[[mujoco.MjvScene], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------
 
@@ -476,6 +480,10 @@ class MujocoBackend(Backend):
         sites = [self.robot.hand_frame(side) for side in ("left", "right")]
         scene = self._viewer.user_scn
         scene.ngeom = 0
+        if self.decorate is not None:
+            self.decorate(scene)
+            self._viewer.sync()
+            return
         for centre, radii, axes in hand_ellipsoids(model, data, sites, self._ellipsoid_dofs):
             mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_ELLIPSOID,
                                 np.maximum(ELLIPSOID_SCALE * radii, 1e-3), centre, axes.ravel(),
