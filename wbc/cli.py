@@ -1,7 +1,8 @@
 """The ``wbc`` command line. ``wbc analyze`` is a contract other tools rely on: keep its JSON keys stable.
 ``wbc plan`` plans a hand path (``wbc.planner``) and writes the plan file. ``wbc run`` runs a scenario
 (``wbc.scenario``, ``wbc.run``) on MuJoCo or the servo bus; ``wbc scenarios`` lists the shipped ones;
-``wbc compare`` prints runs' metrics side by side."""
+``wbc compare`` prints runs' metrics side by side; ``wbc render`` draws a run's video or still (``wbc.video``) and
+``wbc report`` makes one HTML page of runs (``wbc.report``)."""
 
 from __future__ import annotations
 
@@ -214,11 +215,17 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: exists and is not a directory")
     say = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr))
     options = {"params": args.params, "duration": args.duration}
+    render = _render_request(args, scenario.robot, out / "video.mp4")
+    if render.video is not None:
+        options["video"] = str(render.video)
     try:
         output = run_on(scenario, args.backend, out, port=args.port, emulate=args.emulate, viewer=args.viewer,
-                        realtime=args.realtime, plots=not args.no_plots, say=say, options=options)
+                        realtime=args.realtime, plots=not args.no_plots, say=say, options=options,
+                        overlays=_overlay_options(render))
     except OSError as exc:
         raise InputError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
+    if render.video is not None:
+        _render(output.record, scenario, render, say)
     metrics = output.metrics
     if args.json:
         print(json.dumps(metrics, default=str))
@@ -230,6 +237,121 @@ def _run(args: argparse.Namespace) -> int:
               f"what was recorded up to then)", file=sys.stderr)
         return 1
     return 0
+
+
+def _add_render_options(parser: argparse.ArgumentParser) -> None:
+    """The rendering options of ``wbc run`` and ``wbc render`` (``wbc.video``)."""
+    group = parser.add_argument_group("rendering (wbc.video: offscreen MuJoCo, headless EGL)")
+    group.add_argument("--camera", metavar="NAME|AZ,EL,DIST", help="a preset (iso, front, left, right, top; "
+                       "default iso), a camera of the model, or azimuth,elevation,distance (deg, deg, m) of a camera "
+                       "aimed at the hands")
+    group.add_argument("--fps", type=float, metavar="N", help="video frames per second of run time (default 30)")
+    group.add_argument("--size", metavar="WxH", help="frame size in pixels (default 640x480)")
+    group.add_argument("--force-ellipsoid", action="store_true", help="draw the force ellipsoids too")
+
+
+def _render_request(args: argparse.Namespace, robot: str | Path, default_video: Path) -> Any:
+    """The checked ``wbc.video.RenderRequest`` of the rendering options (``InputError`` naming the option and
+    the value), before anything runs or is written. ``--video`` without a file: ``default_video``."""
+    from wbc import video
+
+    target = getattr(args, "video", None)
+    still = getattr(args, "still", None)
+    if target is None and still is None:
+        for flag, value in (("--camera", args.camera), ("--fps", args.fps), ("--size", args.size)):
+            if value is not None:
+                raise InputError(f"{flag} {value}: only with --video")
+        return video.RenderRequest(force=args.force_ellipsoid)
+    path = None
+    if target is not None:
+        path = default_video if target == "" else video.check_output(target, (".mp4",), "--video")
+    if still is not None:
+        still = video.check_output(still, (".png",), "--still")
+    at = getattr(args, "at", None)
+    if at is not None:
+        at = number(at, "--at", finite=True, error=InputError)
+    video.ensure_headless_gl()
+    return video.RenderRequest(path, still, at, video.parse_camera(args.camera, video.robot_cameras(robot)),
+                               video.parse_fps(args.fps), video.parse_size(args.size), args.force_ellipsoid)
+
+
+def _overlay_options(request: Any) -> Any:
+    from wbc.overlays import OverlayOptions
+
+    return OverlayOptions(force=request.force)
+
+
+def _render(record: Any, scenario: Scenario, request: Any, say: Any) -> dict[str, Any]:
+    from wbc.video import render_run
+
+    try:
+        done = render_run(record, scenario, RobotModel(scenario.robot), request, say)
+    except OSError as exc:
+        raise InputError(f"--video {request.video}: cannot write: {exc.strerror or exc}") from None
+    if "video" in done:
+        say(f"wrote {done['video']}: {done['frames']} frames, renderer {done['render_fps']:.1f} frames/s, "
+            f"{done['total_s']:.1f} s with encoding")
+    if "still" in done:
+        say(f"wrote {done['still']} (tick {done['still_tick']})")
+    return done
+
+
+def _render_command(args: argparse.Namespace) -> int:
+    """``wbc render DIR``: a video and/or a still of a finished run, from its record.npz and scenario.json."""
+    from wbc.record import load_record
+
+    folder = Path(args.dir)
+    for name in ("record.npz", "scenario.json"):
+        if not (folder / name).is_file():
+            raise InputError(f"{args.dir}: no {name} (not a wbc run folder)")
+    if args.video is None and args.still is None:
+        args.video = ""
+    scenario = load_scenario(folder / "scenario.json")
+    request = _render_request(args, scenario.robot, folder / "video.mp4")
+    say = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr))
+    done = _render(load_record(folder / "record.npz"), scenario, request, say)
+    if args.json:
+        print(json.dumps(done))
+    return 0
+
+
+def _report_command(args: argparse.Namespace) -> int:
+    """``wbc report DIR...``: one self-contained HTML page of the runs (``wbc.report``)."""
+    from wbc.report import write_report
+    from wbc.video import check_output
+
+    for directory in args.dirs:
+        if not (Path(directory) / "metrics.json").is_file():
+            raise InputError(f"{directory}: no metrics.json (not a wbc run folder)")
+    out = Path(args.out) if args.out else (Path(args.dirs[0]) / "report.html" if len(args.dirs) == 1
+                                           else Path("report.html"))
+    out = check_output(out, (".html", ".htm"), "--out")
+    try:
+        size = write_report(args.dirs, out, title=args.title)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
+    print(f"wrote {out} ({size / 1e6:.1f} MB, {len(args.dirs)} run{'s' if len(args.dirs) > 1 else ''})")
+    return 0
+
+
+def _add_see_commands(commands: Any) -> None:
+    """``wbc render`` and ``wbc report``."""
+    render = commands.add_parser("render", help="render a video and/or a still of a finished run")
+    render.add_argument("dir", metavar="DIR", help="a run folder (holding record.npz and scenario.json)")
+    render.add_argument("--video", nargs="?", const="", metavar="FILE.mp4", help="the video (default "
+                                                                                 "DIR/video.mp4)")
+    render.add_argument("--still", metavar="FILE.png", help="a still image")
+    render.add_argument("--at", type=float, metavar="T", help="the still's run time in s (default: the middle "
+                                                              "of the path phases)")
+    _add_render_options(render)
+    render.add_argument("--json", action="store_true", help="print what was written as one JSON object")
+    render.set_defaults(run=_render_command)
+    report = commands.add_parser("report", help="one self-contained HTML page of run folders")
+    report.add_argument("dirs", nargs="+", metavar="DIR", help="run folders (holding metrics.json)")
+    report.add_argument("--out", metavar="FILE.html", help="the page (default DIR/report.html for one run, "
+                                                           "report.html for several)")
+    report.add_argument("--title", help="the page's title")
+    report.set_defaults(run=_report_command)
 
 
 SUMMARY_KEYS = ("mode", "backend", "ticks", "s_index_p05", "s_ceiling_p05", "s_gap_p05", "s_index_median",
@@ -331,12 +453,16 @@ def build_parser() -> argparse.ArgumentParser:
                                                            "over the scenario's")
     run.add_argument("--out", metavar="DIR", help="where to write (default runs/NAME-MODE-BACKEND)")
     run.add_argument("--realtime", action="store_true", help="pace the loop to the wall clock")
-    run.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
+    run.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer with the hands' ellipsoids, "
+                     "axes and paths (needs a display)")
     run.add_argument("--seed", type=int, help="seed of the scenario and its planner")
     run.add_argument("--duration", type=float, metavar="FACTOR", help="shorten: scale every fixed phase "
                                                                      "duration and settle time by FACTOR in (0, 1]")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    run.add_argument("--video", nargs="?", const="", metavar="FILE.mp4", help="render the run into a video "
+                     "after it (default DIR/video.mp4); the run itself is the same")
+    _add_render_options(run)
     run.set_defaults(run=_run)
     listing = commands.add_parser("scenarios", help="list the shipped scenarios")
     listing.set_defaults(run=_scenarios)
@@ -344,6 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("dirs", nargs="+", metavar="DIR", help="run folders (holding metrics.json)")
     compare.add_argument("--json", action="store_true", help="print {DIR: metrics} as JSON")
     compare.set_defaults(run=_compare)
+    _add_see_commands(commands)
     return parser
 
 
