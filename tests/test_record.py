@@ -17,7 +17,8 @@ def make_record(ticks: int = 7, nq: int = 4) -> RunRecord:
                      phase=np.array([0, 0, 0, 1, 1, 1, 1]), phases=["reach", "lift"], hands={"left": hand},
                      obstacle_distance=rng.random(ticks), self_distance=rng.random(ticks),
                      base_velocity=rng.normal(size=(ticks, 2)), tick_time_us=rng.random(ticks),
-                     braking=np.zeros(ticks, bool), objects={"cup": rng.normal(size=(ticks, 3))})
+                     braking=np.zeros(ticks, bool), objects={"cup": rng.normal(size=(ticks, 3))},
+                     object_orientation={"cup": rng.normal(size=(ticks, 4))})
 
 
 def test_record_round_trips(tmp_path):
@@ -31,4 +32,5 @@ def test_record_round_trips(tmp_path):
     for name, value in vars(record.hands["left"]).items():
         np.testing.assert_array_equal(getattr(back.hands["left"], name), value)
     np.testing.assert_array_equal(back.objects["cup"], record.objects["cup"])
+    np.testing.assert_array_equal(back.object_orientation["cup"], record.object_orientation["cup"])
     assert np.isnan(back.hands["left"].error[2]) and np.isfinite(back.hands["left"].error[3])

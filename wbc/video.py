@@ -134,10 +134,10 @@ def check_output(path: str | Path, suffixes: tuple[str, ...], option: str) -> Pa
     """``path`` if a file can be written there (its folder exists and is writable, the suffix fits);
     ``InputError`` naming ``option`` otherwise."""
     path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise InputError(f"{option} {path}: expected a {' or '.join(suffixes)} file")
     if path.is_dir():
         raise InputError(f"{option} {path}: is a directory")
+    if path.suffix.lower() not in suffixes:
+        raise InputError(f"{option} {path}: expected a {' or '.join(suffixes)} file")
     folder = path.parent
     if not folder.is_dir():
         raise InputError(f"{option} {path}: cannot write: no directory {str(folder)!r}")
