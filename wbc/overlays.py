@@ -54,12 +54,14 @@ PLANNED_ALPHA = 0.45
 @dataclass(frozen=True)
 class OverlayOptions:
     """What ``draw`` shows: ``force`` adds the force ellipsoids; ``trail`` and ``planned`` the hand paths (the
-    trail over the last ``trail_seconds`` s, all of it when None); the distance line below ``distance_below`` m."""
+    trail over the last ``trail_seconds`` s, all of it when None; each thinned to ``path_points`` points); the
+    distance line below ``distance_below`` m."""
 
     force: bool = False
     trail: bool = True
     planned: bool = True
     trail_seconds: float | None = None
+    path_points: int = TRAIL_POINTS
     distance_below: float = DISTANCE_SHOWN
     velocity_scale: float = VELOCITY_SCALE
     force_scale: float = FORCE_SCALE
@@ -157,11 +159,22 @@ def drawn_semi_axes(ellipsoid: Ellipsoid, scale: float, clip: float = np.inf) ->
     return np.clip(np.nan_to_num(ellipsoid.axes * scale, posinf=clip), MIN_SEMI_AXIS, clip)
 
 
+_ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()
+
+
 class _Writer:
-    """Appends geoms to an ``MjvScene`` while it has room, naming each in ``index``."""
+    """Appends geoms to an ``MjvScene`` while it has room, naming each in ``index``. The bindings' calls are
+    cheap (~1-3 µs) with arrays of the right type made once; a new array per call made them ~10x costlier."""
 
     def __init__(self, scene: mujoco.MjvScene) -> None:
         self.scene, self.index, self.dropped = scene, {}, 0
+        self._rgba: dict[tuple[float, ...], np.ndarray] = {}
+
+    def rgba(self, colour: Sequence[float]) -> np.ndarray:
+        key = tuple(colour)
+        if key not in self._rgba:
+            self._rgba[key] = np.asarray(colour, dtype=np.float32)
+        return self._rgba[key]
 
     def _next(self) -> mujoco.MjvGeom | None:
         if self.scene.ngeom >= self.scene.maxgeom:
@@ -180,7 +193,7 @@ class _Writer:
         if geom is None:
             return
         mujoco.mjv_initGeom(geom, kind, np.asarray(size, dtype=float), np.asarray(pos, dtype=float),
-                            np.asarray(mat, dtype=float).ravel(), np.asarray(rgba, dtype=np.float32))
+                            np.asarray(mat, dtype=float).ravel(), self.rgba(rgba))
         geom.castshadow = False
         self._added(name)
 
@@ -189,19 +202,19 @@ class _Writer:
         geom = self._next()
         if geom is None:
             return
-        mujoco.mjv_initGeom(geom, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, np.float32))
-        mujoco.mjv_connector(geom, kind, width, np.asarray(start, dtype=float), np.asarray(end, dtype=float))
+        mujoco.mjv_initGeom(geom, kind, _ZERO3, _ZERO3, _EYE9, self.rgba(rgba))
+        mujoco.mjv_connector(geom, kind, width, start, end)
         geom.castshadow = False
         if kind == mujoco.mjtGeom.mjGEOM_LINE:  # a line has no surface to light: its own colour, no highlight
             geom.specular, geom.shininess, geom.emission = 0.0, 0.0, 0.0
         self._added(name)
 
-    def polyline(self, points: np.ndarray, rgba: Sequence[float], width: float, name: str) -> None:
-        points = thinned(points)
-        for i in range(len(points) - 1):
-            if np.linalg.norm(points[i + 1] - points[i]) > 1e-6:
-                self.connector(mujoco.mjtGeom.mjGEOM_LINE, width, points[i], points[i + 1], rgba,
-                               name if i == 0 else None)
+    def polyline(self, points: np.ndarray, rgba: Sequence[float], width: float, name: str,
+                 at_most: int = TRAIL_POINTS) -> None:
+        points = np.ascontiguousarray(thinned(points, at_most), dtype=float)
+        keep = np.flatnonzero(np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6)
+        for n, i in enumerate(keep):
+            self.connector(mujoco.mjtGeom.mjGEOM_LINE, width, points[i], points[i + 1], rgba, name if n == 0 else None)
 
 
 def draw(scene: mujoco.MjvScene, frame: OverlayFrame, options: OverlayOptions | None = None) -> dict[str, int]:
@@ -215,9 +228,10 @@ def draw(scene: mujoco.MjvScene, frame: OverlayFrame, options: OverlayOptions | 
         side, centre = hand.side, hand.position
         colour = HAND_RGBA.get(hand.side, (0.5, 0.5, 0.5, 1.0))
         if options.planned and len(hand.planned) > 1:
-            out.polyline(hand.planned, (*colour[:3], PLANNED_ALPHA), LINE_WIDTH - 1.0, f"{side}.planned")
+            out.polyline(hand.planned, (*colour[:3], PLANNED_ALPHA), LINE_WIDTH - 1.0, f"{side}.planned",
+                         options.path_points)
         if options.trail and len(hand.trail) > 1:
-            out.polyline(hand.trail, colour, LINE_WIDTH, f"{side}.trail")
+            out.polyline(hand.trail, colour, LINE_WIDTH, f"{side}.trail", options.path_points)
         out.geom(geom_type.mjGEOM_ELLIPSOID, drawn_semi_axes(hand.velocity, options.velocity_scale), centre,
                  right_handed(hand.velocity.directions), VELOCITY_RGBA, f"{side}.velocity")
         if options.force:

@@ -30,7 +30,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -438,21 +438,33 @@ class ScenarioController:
 
 
 class LiveOverlays:
-    """What ``wbc run --viewer`` draws over the scene at each viewer refresh (``MujocoBackend.decorate``): the
-    decorations of ``wbc.overlays`` at the last recorded tick of a running ``ScenarioController`` — each hand's
-    ellipsoids and major axis, the desired axis, the path it has travelled since the start (the trail, from every
-    tick recorded) and the path its stage plans for it, and the closest obstacle's distance line. Computed on a
-    robot model and a scene of its own, so the controller's kinematics caches are never touched; it only reads
-    the controller's records."""
+    """What ``wbc run --viewer`` draws over the scene (``MujocoBackend.decorate``): the decorations of
+    ``wbc.overlays`` at the last recorded tick of a running ``ScenarioController`` — each hand's ellipsoids and
+    major axis, the desired axis, the path it has travelled since the start (the trail, from every tick
+    recorded, a point kept every ``TRAIL_STEP`` m) and the path its stage plans for it, and the closest
+    obstacle's distance line. Computed on a robot model and a scene of its own, so the controller's kinematics
+    caches are never touched; it only reads the controller's records.
 
-    def __init__(self, controller: ScenarioController, options: OverlayOptions | None = None) -> None:
-        self.controller, self.options = controller, options if options is not None else OverlayOptions()
+    It runs in the loop's thread, at the viewer's refreshes: it redraws at most every ``period`` s of wall time
+    (leaving the scene as it was in between) with each path thinned to ``LIVE_PATH_POINTS`` points, ~3 ms a
+    redraw here. ``seconds`` is the time it took in all."""
+
+    TRAIL_STEP = 0.002  # m
+    LIVE_PATH_POINTS = 60
+
+    def __init__(self, controller: ScenarioController, options: OverlayOptions | None = None,
+                 period: float = 0.05) -> None:
+        options = options if options is not None else OverlayOptions()
+        self.controller, self.period = controller, period
+        self.options = replace(options, path_points=min(options.path_points, self.LIVE_PATH_POINTS))
         scenario = controller.scenario
         self.robot = RobotModel(scenario.robot)
         self.scene = Scene(self.robot, scenario.obstacles, self_collision=False) if scenario.obstacles else None
         self.trails: dict[str, list[np.ndarray]] = {side: [] for side in SIDES}
         self._seen = 0
+        self._drawn = -math.inf
         self.frames = 0
+        self.seconds = 0.0
         self.last: OverlayFrame | None = None
 
     def frame(self) -> OverlayFrame | None:
@@ -463,7 +475,9 @@ class LiveOverlays:
         for row in rows[self._seen:]:  # the trails take every tick, not only the refreshes'
             robot.update(row["q"])
             for side in SIDES:
-                self.trails[side].append(robot.position(robot.hand_frame(side)))
+                p, trail = robot.position(robot.hand_frame(side)), self.trails[side]
+                if not trail or np.linalg.norm(p - trail[-1]) >= self.TRAIL_STEP:
+                    trail.append(p)
         self._seen = len(rows)
         row = rows[-1]
         robot.update(row["q"])
@@ -474,11 +488,19 @@ class LiveOverlays:
         return OverlayFrame(row["t"], stage.name, hands, closest_obstacle(self.scene, row["q"]))
 
     def __call__(self, scene: Any) -> None:
+        """Redraw ``scene`` (the viewer's ``user_scn``) from the last tick, unless it was redrawn within
+        ``period`` s."""
+        started = time.perf_counter()
+        if started - self._drawn < self.period:
+            return
         frame = self.frame()
         if frame is not None:
+            scene.ngeom = 0
             draw(scene, frame, self.options)
             self.frames += 1
             self.last = frame
+            self._drawn = started
+        self.seconds += time.perf_counter() - started
 
 
 def build_record(controller: ScenarioController, scene: Scene | None) -> RunRecord:

@@ -58,6 +58,7 @@ HAND_CONTYPE = {"left": 8, "right": 16}
 OBJECT_CONAFFINITY = 1 | 2 | OBJECT_CONTYPE | HAND_CONTYPE["left"] | HAND_CONTYPE["right"]
 DEFAULT_OBJECT_MASS = 0.1  # kg
 _VIEWER_PERIOD = 1.0 / 60.0  # s between viewer refreshes
+VIEWER_CAMERA = (1.6, 215.0, -25.0)  # the viewer's first camera: distance m, azimuth and elevation degrees
 ELLIPSOID_SCALE = 0.15  # m of drawn radius per (m/s) of hand speed at unit joint speed
 
 
@@ -246,8 +247,8 @@ class MujocoBackend(Backend):
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._viewer = None
-        # what the viewer draws over the scene at each refresh: decorate(user_scn) (wbc.run's live overlays), or
-        # by default each hand's velocity ellipsoid
+        # what the viewer draws over the scene at each refresh: decorate(user_scn), which owns user_scn (wbc.run's
+        # live overlays), or by default each hand's velocity ellipsoid
         self.decorate: Callable[[mujoco.MjvScene], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------
@@ -313,6 +314,11 @@ class MujocoBackend(Backend):
 
             self._viewer = mujoco_viewer.launch_passive(model, data)
             self._last_sync = 0.0
+            hands = [data.site_xpos[model.site(self.robot.hand_frame(side)).id] for side in SIDES]
+            with self._viewer.lock():  # start aimed at the hands, from ahead and to the robot's left
+                camera = self._viewer.cam
+                camera.lookat[:] = np.mean(hands, axis=0)
+                camera.distance, camera.azimuth, camera.elevation = VIEWER_CAMERA
             self._ellipsoid_dofs = np.concatenate([self.robot.chain_indices(s) for s in ("left", "right")])
 
     def place(self, q: np.ndarray) -> None:
@@ -479,11 +485,11 @@ class MujocoBackend(Backend):
         model, data = self._require()
         sites = [self.robot.hand_frame(side) for side in ("left", "right")]
         scene = self._viewer.user_scn
-        scene.ngeom = 0
-        if self.decorate is not None:
+        if self.decorate is not None:  # it owns user_scn: it clears and refills it, or leaves it as it is
             self.decorate(scene)
             self._viewer.sync()
             return
+        scene.ngeom = 0
         for centre, radii, axes in hand_ellipsoids(model, data, sites, self._ellipsoid_dofs):
             mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_ELLIPSOID,
                                 np.maximum(ELLIPSOID_SCALE * radii, 1e-3), centre, axes.ravel(),
