@@ -287,7 +287,8 @@ def _render(record: Any, scenario: Scenario, request: Any, say: Any) -> dict[str
     try:
         done = render_run(record, scenario, RobotModel(scenario.robot), request, say)
     except OSError as exc:
-        raise InputError(f"--video {request.video}: cannot write: {exc.strerror or exc}") from None
+        target = f"--video {request.video}" if request.video is not None else f"--still {request.still}"
+        raise InputError(f"{target}: cannot write: {exc.strerror or exc}") from None
     if "video" in done:
         say(f"wrote {done['video']}: {done['frames']} frames, renderer {done['render_fps']:.1f} frames/s, "
             f"{done['total_s']:.1f} s with encoding")

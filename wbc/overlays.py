@@ -252,9 +252,16 @@ def draw(scene: mujoco.MjvScene, frame: OverlayFrame, options: OverlayOptions | 
 
 
 def full_q(record: RunRecord, robot: RobotModel) -> np.ndarray:
-    """The record's q in the robot's joint order, (T, nq); joints the record lacks stay at home."""
+    """The record's q in the robot's joint order, (T, nq); joints the record lacks stay at home, and a tick
+    with a non-finite reading (a fault) shows the last finite one."""
     q = np.tile(robot.q_home, (record.t.size, 1))
     q[:, robot.indices(record.joint_names)] = record.q
+    last = robot.q_home
+    for i in range(q.shape[0]):
+        if np.isfinite(q[i]).all():
+            last = q[i]
+        else:
+            q[i] = last
     return q
 
 

@@ -1,22 +1,22 @@
 """Videos and stills of a run, rendered offscreen from its ``RunRecord`` (``wbc run --video``, ``wbc render``).
 
 Rendering happens after the run, from what it recorded: the measured q of every tick (and the free objects'
-poses) is put into a MuJoCo model of the run's scene (``MujocoBackend``'s, with the scenario's obstacles and
-objects) and drawn with ``mujoco.Renderer``, with the decorations of ``wbc.overlays`` and a caption (time,
-stage, S and S* of each hand with a desired axis, the closest obstacle distance). So rendering cannot change
-the control run. Frames are taken at ``fps`` per second of run time (the tick nearest each frame time) and
-encoded to H.264 (yuv420p, ``+faststart``, plays in browsers) by the ffmpeg binary that the ``imageio-ffmpeg``
-wheel ships.
+poses) is put into a MuJoCo model of the run's scene (built as ``MujocoBackend`` builds it, with the scenario's
+obstacles and objects, and a sky) and drawn with ``mujoco.Renderer``, with the decorations of ``wbc.overlays``
+and a caption (time, stage, S and S* of each hand with a desired axis, the closest obstacle distance). So
+rendering cannot change the control run. Frames are taken at ``fps`` per second of run time (the tick nearest
+each frame time) and encoded to H.264 (yuv420p, ``+faststart``, plays in browsers) by the ffmpeg binary that
+the ``imageio-ffmpeg`` wheel ships.
 
 Headless rendering needs an OpenGL context without a display: EGL (``MUJOCO_GL=egl``, which ``wbc`` sets by
 default where no display is set, see ``wbc/__init__.py``; Debian's ``libegl1`` and ``libgl1-mesa-dri``).
 The frame rate on a machine without a GPU is Mesa's software rasteriser's: ``SHADOWS`` and ``MULTISAMPLES``
 below trade shadows and smooth edges for it (README: measured frames/s).
 
-Cameras (``--camera``): a preset (``CAMERA_PRESETS``: a free camera aimed at the middle of the hands' paths,
-from a direction given as MuJoCo's azimuth and elevation in degrees, at a distance fitted to the paths), a
-camera of the model by name, or ``azimuth,elevation,distance`` (degrees, degrees, metres) for a free camera
-aimed the same way.
+Cameras (``--camera``): a preset (``CAMERA_PRESETS``: a free camera from a direction given as MuJoCo's azimuth
+and elevation in degrees, ``DEFAULT_DISTANCE`` away from the hands' midpoint averaged over ``AIM_WINDOW``, so
+it follows a driving base), a camera of the model by name, or ``azimuth,elevation,distance`` (degrees,
+degrees, metres) for a free camera aimed the same way.
 """
 
 from __future__ import annotations
