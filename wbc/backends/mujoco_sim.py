@@ -24,7 +24,8 @@ table and the floor. Contact bits (contype / conaffinity): robot 2 / 1, obstacle
 objects 4 / 31, planes of the world body get conaffinity 4 (they hold objects only).
 
 The simulation runs headless; ``viewer=True`` opens ``mujoco.viewer`` in passive mode and draws each hand's
-translational velocity-manipulability ellipsoid.
+translational velocity-manipulability ellipsoid, or what ``decorate(user_scn)`` adds at each refresh (``wbc run
+--viewer``: ``wbc.run.LiveOverlays``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import mujoco
@@ -57,6 +58,7 @@ HAND_CONTYPE = {"left": 8, "right": 16}
 OBJECT_CONAFFINITY = 1 | 2 | OBJECT_CONTYPE | HAND_CONTYPE["left"] | HAND_CONTYPE["right"]
 DEFAULT_OBJECT_MASS = 0.1  # kg
 _VIEWER_PERIOD = 1.0 / 60.0  # s between viewer refreshes
+VIEWER_CAMERA = (1.6, 215.0, -25.0)  # the viewer's first camera: distance m, azimuth and elevation degrees
 ELLIPSOID_SCALE = 0.15  # m of drawn radius per (m/s) of hand speed at unit joint speed
 
 
@@ -245,6 +247,9 @@ class MujocoBackend(Backend):
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._viewer = None
+        # what the viewer draws over the scene at each refresh: decorate(user_scn), which owns user_scn (wbc.run's
+        # live overlays), or by default each hand's velocity ellipsoid
+        self.decorate: Callable[[mujoco.MjvScene], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------
 
@@ -309,6 +314,11 @@ class MujocoBackend(Backend):
 
             self._viewer = mujoco_viewer.launch_passive(model, data)
             self._last_sync = 0.0
+            hands = [data.site_xpos[model.site(self.robot.hand_frame(side)).id] for side in SIDES]
+            with self._viewer.lock():  # start aimed at the hands, from ahead and to the robot's left
+                camera = self._viewer.cam
+                camera.lookat[:] = np.mean(hands, axis=0)
+                camera.distance, camera.azimuth, camera.elevation = VIEWER_CAMERA
             self._ellipsoid_dofs = np.concatenate([self.robot.chain_indices(s) for s in ("left", "right")])
 
     def place(self, q: np.ndarray) -> None:
@@ -489,6 +499,10 @@ class MujocoBackend(Backend):
         model, data = self._require()
         sites = [self.robot.hand_frame(side) for side in ("left", "right")]
         scene = self._viewer.user_scn
+        if self.decorate is not None:  # it owns user_scn: it clears and refills it, or leaves it as it is
+            self.decorate(scene)
+            self._viewer.sync()
+            return
         scene.ngeom = 0
         for centre, radii, axes in hand_ellipsoids(model, data, sites, self._ellipsoid_dofs):
             mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_ELLIPSOID,
