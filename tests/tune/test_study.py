@@ -30,10 +30,11 @@ def _complete(db) -> int:
 
 
 def _running(db) -> tuple[int, int] | None:
-    """(trial number, worker pid) of a running trial, if any."""
+    """(trial number, worker pid) of a running trial other than the defaults' (the study's baseline), if any."""
     with sqlite3.connect(db, timeout=5) as con:
         row = con.execute("select t.number, a.value_json from trials t join trial_user_attributes a on "
-                          "t.trial_id = a.trial_id where t.state = 'RUNNING' and a.key = 'worker'").fetchone()
+                          "t.trial_id = a.trial_id where t.state = 'RUNNING' and a.key = 'worker' and t.number > 0"
+                          ).fetchone()
     return None if row is None else (row[0], int(json.loads(row[1]).rsplit(":", 1)[1]))
 
 
@@ -79,11 +80,13 @@ def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path
     assert len(workers) >= 2  # trials of several worker processes in one study
     assert len({t.params["tracking.damping"] for t in trials if t.params}) == len([t for t in trials if t.params])
 
-    default = next(t for t in trials if t.user_attrs.get("role") == "default")
-    summary = json.loads((out / "summary.json").read_text())
-    chosen = summary["result"]
-    assert chosen[TRACKING] < 0.7 * default.user_attrs["result"][TRACKING]
-    assert chosen[SIMILARITY] <= default.user_attrs["result"][SIMILARITY]
+    assert trials[0].user_attrs.get("role") == "default"
+    baseline = json.loads((out / "validation.json").read_text())["nominal"]["default"]  # the scenario as given
+    if trials[0].state == optuna.trial.TrialState.COMPLETE:  # unless the kill caught it running
+        assert trials[0].user_attrs["result"][TRACKING] == pytest.approx(baseline[TRACKING], rel=1e-9)
+    chosen = json.loads((out / "summary.json").read_text())["result"]
+    assert chosen[TRACKING] < 0.7 * baseline[TRACKING]
+    assert chosen[SIMILARITY] <= baseline[SIMILARITY]
     for name in ("best.toml", "trials.csv", "pareto_front.png", "optimization_history.png", "validation.json"):
         assert (out / name).is_file(), name
     assert "default" in second.stdout and "tuned" in second.stdout and "500 Hz" in second.stdout
