@@ -18,7 +18,7 @@ import pytest
 from tests.tune.conftest import DURATION, tune_command, with_cache
 from wbc.tune.objective import SIMILARITY, TRACKING
 
-TRIALS = 6
+TRIALS = 8
 
 
 def _complete(db) -> int:
@@ -55,6 +55,9 @@ def test_a_killed_study_resumes_keeps_its_trials_and_beats_the_defaults(tmp_path
                 if crashed is not None:  # a worker dies mid-trial (as in a crash): it is started again
                     os.kill(crashed[1], signal.SIGKILL)
             time.sleep(0.1)
+        # mid-trial, not at the moment a worker creates its next trial (one killed before its first heartbeat
+        # is failed only once it is older than a trial's time limit: fail_stale)
+        time.sleep(0.5)
     finally:
         os.killpg(first.pid, signal.SIGKILL)
         first.wait()

@@ -2,8 +2,9 @@
 
 **Storage.** Optuna's RDB storage: by default a SQLite file ``DIR/study.db``, else ``--storage URL`` (e.g.
 ``postgresql://user:pass@host/db``), with Optuna's heartbeat, so a trial whose process died (a crash, SIGKILL)
-is marked failed ``heartbeat_grace`` s after its last beat by the next process that starts a trial, and by
-``wbc tune`` at its end. Every finished trial is in the storage the moment it finishes, so a study stopped at
+is marked failed three heartbeats after its last beat by the next process that starts a trial, and by
+``wbc tune`` at its start and end (``fail_stale``; one killed before its first beat, once it is older than a
+trial's time limit). Every finished trial is in the storage the moment it finishes, so a study stopped at
 any point resumes where it was when the same command runs again. Processes on any number of hosts join one
 study by naming the same storage and study; the study records what it was created for (scenario, space,
 conditions, objective) and a process asking for something else is refused.
@@ -36,6 +37,7 @@ it at 500 Hz, side by side.
 from __future__ import annotations
 
 import csv
+import datetime
 import json
 import math
 import os
@@ -499,11 +501,22 @@ def _best_text(study: Any, options: TuneOptions) -> str:
     return f"chosen #{chosen.number}: tracking p95 {1e3 * result.get(TRACKING, math.nan):.2f} mm"
 
 
-def fail_stale(study: Any) -> None:
-    """Mark trials whose process died (heartbeat older than the grace period) failed."""
+def fail_stale(study: Any, budget: float, heartbeat: float) -> None:
+    """Mark trials whose process died failed: those whose heartbeat is older than the grace period (Optuna),
+    and those older than a trial's time limit ``budget`` and the grace period together, which a process killed
+    between creating its trial and the trial's first heartbeat leaves behind (Optuna skips a trial without a
+    heartbeat; a live trial of ours never runs that long: its alarm ends it)."""
     import optuna
 
     optuna.storages.fail_stale_trials(study)
+    limit = budget + 3 * heartbeat + 2
+    now = datetime.datetime.now()
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        if t.datetime_start is not None and (now - t.datetime_start).total_seconds() > limit:
+            try:
+                study._storage.set_trial_state_values(t._trial_id, state=optuna.trial.TrialState.FAIL)
+            except optuna.exceptions.UpdateFinishedTrialError:  # another process got there first
+                pass
 
 
 # -- results -----------------------------------------------------------------------------------------------
@@ -765,7 +778,13 @@ def tune(options: TuneOptions, say: Callable[[str], None] = print) -> int:
         open_storage(options.storage, options.heartbeat)  # a clear error before DIR is made
     out.mkdir(parents=True, exist_ok=True)
     study = open_study(options, scenario, space, create=True)
-    fail_stale(study)
+    budget = trial_budget(options, scenario, RobustConfig.from_table(space.robust, space.source))
+    running = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)))
+    if running:  # trials of a killed run, or live ones of other processes: their heartbeats tell which
+        grace = math.ceil(3 * options.heartbeat) + 2
+        say(f"{running} trial(s) marked running: waiting {grace + 1} s for their heartbeats")
+        time.sleep(grace + 1)
+    fail_stale(study, budget, options.heartbeat)
     (out / "space.toml").write_text(Path(space.source).read_text())
     before = finished_count(study)
     if options.timeout is not None:
@@ -775,7 +794,7 @@ def tune(options: TuneOptions, say: Callable[[str], None] = print) -> int:
         f"{options.robust or 'no'} randomised condition(s)")
     started = time.time()
     run_workers(options, study, say)
-    fail_stale(study)
+    fail_stale(study, budget, options.heartbeat)
     done = finished_count(study)
     elapsed = time.time() - started
     say(f"{done - before} trials in {elapsed:.0f} s ({(done - before) / max(elapsed, 1e-9):.2f} trials/s); "
