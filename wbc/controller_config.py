@@ -71,11 +71,12 @@ class PenaltyConfig:
     d_min (m) shape the obstacle potential of eq 19, whose gradient weights the QP's metric (the obstacle
     constraint's ``compute_metric``) and the diagnostics."""
 
-    k: float = 50.0
-    rho: float = 1.0
-    alpha: float = 40.0
-    beta: float = 1.0
-    d_min: float = 0.0
+    # The defaults are the analysis functions' own.
+    k: float = PenaltyParameters.k
+    rho: float = PenaltyParameters.rho
+    alpha: float = PenaltyParameters.alpha
+    beta: float = PenaltyParameters.beta
+    d_min: float = PenaltyParameters.d_min
 
     def __post_init__(self) -> None:
         for name in ("k", "rho"):
